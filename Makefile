@@ -1,0 +1,43 @@
+# The README's two commands: `make demo` and `make test`.
+# GPU users can override the torch pins, e.g. `make demo TORCH_PIN="torch==2.5.1 torchvision==0.20.1"`.
+PYTHON ?= python3
+VENV ?= .venv
+TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
+PIP := $(VENV)/bin/pip
+PY := $(VENV)/bin/python
+DEMO_OUT ?= runs/demo
+PYTEST_ARGS ?=
+
+.PHONY: demo test venv install install-dev lint clean
+
+$(VENV)/.created:
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	touch $@
+
+$(VENV)/.torch: $(VENV)/.created
+	$(PIP) install -q $(TORCH_PIN)
+	touch $@
+
+$(VENV)/.installed: $(VENV)/.torch pyproject.toml
+	$(PIP) install -q -e .
+	touch $@
+
+$(VENV)/.installed-dev: $(VENV)/.torch pyproject.toml
+	$(PIP) install -q -e ".[dev]"
+	touch $@ $(VENV)/.installed
+
+install: $(VENV)/.installed
+install-dev: $(VENV)/.installed-dev
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/udav demo --out $(DEMO_OUT)
+
+test: $(VENV)/.installed-dev
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+lint: $(VENV)/.installed-dev
+	$(VENV)/bin/ruff check scenes costmaps baselines registration vlm eval pipeline tests benchmarks
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

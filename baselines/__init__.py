@@ -1,0 +1,1 @@
+"""baselines package of udav-toolkit (see DESIGN.md)."""

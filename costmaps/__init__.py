@@ -1,0 +1,1 @@
+"""costmaps package of udav-toolkit (see DESIGN.md)."""

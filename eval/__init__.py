@@ -1,0 +1,1 @@
+"""eval package of udav-toolkit (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""Run configuration, stages, caching/resume, manifests, the `udav` CLI and the demo."""

@@ -1,0 +1,1 @@
+"""registration package of udav-toolkit (see DESIGN.md)."""

@@ -1,0 +1,42 @@
+"""Image reading with clear errors (OpenCV returns None on unreadable files)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from scenes.errors import DataFormatError, MissingFileError
+
+
+def read_rgb(path: str | Path) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 RGB of an image file (grey and RGBA converted)."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "image", "check the frames folder and frames.csv")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataFormatError("cannot decode image (corrupt or unsupported format).", path=path,
+                              fix="re-export the frame as PNG or JPEG")
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def write_rgb(path: str | Path, rgb: NDArray[np.uint8]) -> Path:
+    """Write (H, W, 3) uint8 RGB (or (H, W) grey) atomically; format from the suffix."""
+    from scenes.io import atomic_write_bytes
+
+    path = Path(path)
+    arr = np.asarray(rgb)
+    bgr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR) if arr.ndim == 3 else arr
+    ok, buf = cv2.imencode(path.suffix or ".png", bgr)
+    if not ok:
+        raise DataFormatError(f"cannot encode image as {path.suffix!r}.", path=path)
+    return atomic_write_bytes(path, buf.tobytes())

@@ -1,0 +1,152 @@
+"""Atomic file writes, stable hashing and JSON helpers shared by all stages.
+
+Every write in a run directory goes through :func:`atomic_write_bytes` (temporary file
+in the same folder + ``os.replace``), so a killed run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scenes.errors import DataFormatError, MissingFileError
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (creating parent folders)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Convert dataclasses, enums, paths and numpy values into JSON-serialisable values."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None if np.isnan(obj) else (1e308 if obj > 0 else -1e308)
+    return obj
+
+
+def dumps(obj: Any, *, indent: int | None = None) -> str:
+    """JSON text with sorted keys (stable for hashing)."""
+    return json.dumps(to_jsonable(obj), sort_keys=True, indent=indent, allow_nan=False)
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    return atomic_write_text(path, dumps(obj, indent=2) + "\n")
+
+
+def read_json(path: str | Path, what: str = "JSON file") -> Any:
+    """Read JSON, turning a missing file or a syntax error into one clear message."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, what)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise DataFormatError(
+            f"malformed JSON ({err.msg} at column {err.colno}).",
+            path=path,
+            line=err.lineno,
+            fix="repair the file or regenerate it",
+        ) from None
+    except UnicodeDecodeError:
+        raise DataFormatError("not UTF-8 text.", path=path, fix="save the file as UTF-8") from None
+
+
+def iter_jsonl(path: str | Path, what: str = "JSONL file") -> Iterator[tuple[int, dict[str, Any]]]:
+    """Yield (line number, object) for each non-blank line; malformed lines raise with the line."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, what)
+    with path.open(encoding="utf-8") as fh:
+        for lineno, raw in enumerate(fh, start=1):
+            if not raw.strip():
+                continue
+            try:
+                obj = json.loads(raw)
+            except json.JSONDecodeError as err:
+                raise DataFormatError(
+                    f"malformed JSON line ({err.msg}).", path=path, line=lineno,
+                    fix="each line must be one JSON object",
+                ) from None
+            if not isinstance(obj, dict):
+                raise DataFormatError(
+                    f"expected a JSON object, got {type(obj).__name__}.", path=path, line=lineno
+                )
+            yield lineno, obj
+
+
+def write_jsonl(path: str | Path, records: Iterable[Any]) -> Path:
+    text = "".join(dumps(r) + "\n" for r in records)
+    return atomic_write_text(path, text)
+
+
+def append_jsonl(path: str | Path, record: Any) -> None:
+    """Append one line and fsync: a killed run loses at most the line in flight."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", encoding="utf-8") as fh:
+        fh.write(dumps(record) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def stable_hash(*parts: Any, length: int = 16) -> str:
+    """SHA-256 over the canonical JSON of ``parts`` (bytes and arrays hashed raw)."""
+    h = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, (bytes, bytearray, memoryview)):
+            h.update(bytes(part))
+        elif isinstance(part, np.ndarray):
+            h.update(str(part.dtype).encode() + str(part.shape).encode())
+            h.update(np.ascontiguousarray(part).tobytes())
+        else:
+            h.update(dumps(part).encode())
+        h.update(b"\x00")
+    return h.hexdigest()[:length]
+
+
+def file_hash(path: str | Path, length: int = 16) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:length]

@@ -1,0 +1,219 @@
+"""Prediction and reference records: the JSONL contract between stages (DESIGN.md).
+
+References: one line per query and kind::
+
+    {"query_id", "flight", "frame_id", "kind": "pathguide" | "executed", "waypoints": [[x, y], ...]}
+
+Predictions: one line per query and method::
+
+    {"query_id", "method", "status", "reason", "waypoints" | null, "samples" (opt),
+     "u_max" (opt), "decision" (opt), "latency_s" (opt), "producer": {"hash": ...}}
+
+Readers validate every line and name the file and line of anything wrong. Extra keys
+are kept in ``extra`` and written back unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from scenes.errors import DataFormatError
+from scenes.frames import parse_query_id
+from scenes.io import append_jsonl, iter_jsonl, write_jsonl
+
+
+class Status(StrEnum):
+    """Outcome of a planning attempt. Anything but ``ok`` counts as invalid."""
+
+    OK = "ok"
+    INVALID = "invalid"          # the model answered, the answer is unusable
+    UNREACHABLE = "unreachable"  # no traversable path exists
+    START_BLOCKED = "start_blocked"
+    GOAL_BLOCKED = "goal_blocked"
+    FAILED = "failed"            # the method itself failed (backend down, registration lost...)
+    MISSING = "missing"          # no prediction was produced for a reference query
+
+
+REFERENCE_KINDS = ("pathguide", "executed")
+
+
+def _points(value: Any, *, path: Path | None, line: int | None, key: str,
+            allow_none: bool = False) -> NDArray[np.float64] | None:
+    if value is None:
+        if allow_none:
+            return None
+        raise DataFormatError(f"'{key}' is null.", path=path, line=line)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataFormatError(f"'{key}' must be [[x, y], ...] numbers.", path=path, line=line) from None
+    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < 2:
+        raise DataFormatError(f"'{key}' must be a list of >= 2 [x, y] pairs, got shape {arr.shape}.",
+                              path=path, line=line)
+    if not np.all(np.isfinite(arr)):
+        i = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
+        raise DataFormatError(f"'{key}' point {i} is not finite ({value[i]}).", path=path, line=line,
+                              fix="write finite pixel coordinates, or status 'invalid' with waypoints null")
+    arr.setflags(write=False)
+    return arr
+
+
+def _require(obj: dict[str, Any], keys: Iterable[str], path: Path | None, line: int | None) -> None:
+    for k in keys:
+        if k not in obj:
+            raise DataFormatError(f"missing key '{k}'.", path=path, line=line)
+
+
+@dataclass(frozen=True)
+class ReferenceRecord:
+    query_id: str
+    flight: str
+    frame_id: str
+    kind: str
+    waypoints: NDArray[np.float64]
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {**self.extra, "query_id": self.query_id, "flight": self.flight,
+                "frame_id": self.frame_id, "kind": self.kind, "waypoints": self.waypoints.tolist()}
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any], *, path: Path | None = None,
+                  line: int | None = None) -> ReferenceRecord:
+        _require(obj, ("query_id", "flight", "frame_id", "kind", "waypoints"), path, line)
+        if obj["kind"] not in REFERENCE_KINDS:
+            raise DataFormatError(f"kind {obj['kind']!r} not in {REFERENCE_KINDS}.", path=path, line=line)
+        try:
+            parse_query_id(str(obj["query_id"]))
+        except DataFormatError as err:
+            raise DataFormatError(str(err), path=path, line=line) from None
+        wp = _points(obj["waypoints"], path=path, line=line, key="waypoints")
+        assert wp is not None
+        extra = {k: v for k, v in obj.items()
+                 if k not in ("query_id", "flight", "frame_id", "kind", "waypoints")}
+        return cls(str(obj["query_id"]), str(obj["flight"]), str(obj["frame_id"]), obj["kind"], wp, extra)
+
+
+@dataclass(frozen=True)
+class PredictionRecord:
+    query_id: str
+    method: str
+    status: str
+    reason: str | None
+    waypoints: NDArray[np.float64] | None
+    samples: list[NDArray[np.float64] | None] | None = None
+    u_max: float | None = None
+    decision: str | None = None
+    latency_s: float | None = None
+    producer: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.status == Status.OK and self.waypoints is None:
+            raise DataFormatError(f"{self.query_id} ({self.method}): status ok needs waypoints.")
+        if self.status != Status.OK and not self.reason:
+            raise DataFormatError(f"{self.query_id} ({self.method}): status {self.status!r} needs a reason.")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == Status.OK
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {**self.extra, "query_id": self.query_id, "method": self.method,
+                               "status": str(self.status), "reason": self.reason,
+                               "waypoints": None if self.waypoints is None else self.waypoints.tolist(),
+                               "producer": self.producer}
+        if self.samples is not None:
+            out["samples"] = [None if s is None else np.asarray(s).tolist() for s in self.samples]
+        for k in ("u_max", "decision", "latency_s"):
+            v = getattr(self, k)
+            if v is not None:
+                out[k] = v
+        return out
+
+    @classmethod
+    def from_json(cls, obj: dict[str, Any], *, path: Path | None = None,
+                  line: int | None = None) -> PredictionRecord:
+        _require(obj, ("query_id", "method", "status"), path, line)
+        status = str(obj["status"])
+        if not status:
+            raise DataFormatError("empty status.", path=path, line=line)
+        wp = _points(obj.get("waypoints"), path=path, line=line, key="waypoints", allow_none=True)
+        if status == Status.OK and wp is None:
+            raise DataFormatError("status 'ok' but waypoints is null.", path=path, line=line)
+        reason = obj.get("reason")
+        if status != Status.OK and not reason:
+            raise DataFormatError(f"status {status!r} without a reason.", path=path, line=line,
+                                  fix="every non-ok prediction must say why")
+        samples = None
+        if obj.get("samples") is not None:
+            samples = [None if s is None else _points(s, path=path, line=line, key=f"samples[{i}]")
+                       for i, s in enumerate(obj["samples"])]
+        u_max = obj.get("u_max")
+        if u_max is not None and not (isinstance(u_max, (int, float)) and math.isfinite(u_max)):
+            if not (isinstance(u_max, (int, float)) and math.isinf(u_max)):
+                raise DataFormatError(f"u_max {u_max!r} is not a number.", path=path, line=line)
+        known = {"query_id", "method", "status", "reason", "waypoints", "samples", "u_max",
+                 "decision", "latency_s", "producer"}
+        extra = {k: v for k, v in obj.items() if k not in known}
+        try:
+            parse_query_id(str(obj["query_id"]))
+        except DataFormatError as err:
+            raise DataFormatError(str(err), path=path, line=line) from None
+        return cls(str(obj["query_id"]), str(obj["method"]), status, reason, wp, samples,
+                   None if u_max is None else float(u_max), obj.get("decision"),
+                   obj.get("latency_s"), dict(obj.get("producer") or {}), extra)
+
+
+def read_references(path: str | Path, kind: str | None = None) -> list[ReferenceRecord]:
+    """Read a references JSONL; duplicated (query_id, kind) pairs are an error."""
+    path = Path(path)
+    out: list[ReferenceRecord] = []
+    seen: dict[tuple[str, str], int] = {}
+    for line, obj in iter_jsonl(path, "references file"):
+        rec = ReferenceRecord.from_json(obj, path=path, line=line)
+        key = (rec.query_id, rec.kind)
+        if key in seen:
+            raise DataFormatError(f"query {rec.query_id!r} ({rec.kind}) already given on line {seen[key]}.",
+                                  path=path, line=line, fix="keep one reference per query and kind")
+        seen[key] = line
+        if kind is None or rec.kind == kind:
+            out.append(rec)
+    return out
+
+
+def read_predictions(path: str | Path) -> list[PredictionRecord]:
+    """Read a predictions JSONL; duplicated (query_id, method) pairs are an error."""
+    path = Path(path)
+    out: list[PredictionRecord] = []
+    seen: dict[tuple[str, str], int] = {}
+    for line, obj in iter_jsonl(path, "predictions file"):
+        rec = PredictionRecord.from_json(obj, path=path, line=line)
+        key = (rec.query_id, rec.method)
+        if key in seen:
+            raise DataFormatError(f"query {rec.query_id!r} for method {rec.method!r} already given on "
+                                  f"line {seen[key]}.", path=path, line=line,
+                                  fix="keep one prediction per query and method")
+        seen[key] = line
+        out.append(rec)
+    return out
+
+
+def write_references(path: str | Path, records: Iterable[ReferenceRecord]) -> Path:
+    return write_jsonl(path, (r.to_json() for r in records))
+
+
+def write_predictions(path: str | Path, records: Iterable[PredictionRecord]) -> Path:
+    return write_jsonl(path, (r.to_json() for r in records))
+
+
+def append_prediction(path: str | Path, record: PredictionRecord) -> None:
+    append_jsonl(path, record.to_json())

@@ -1,0 +1,1 @@
+"""vlm package of udav-toolkit (see DESIGN.md)."""
