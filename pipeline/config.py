@@ -1,0 +1,176 @@
+"""The run configuration (YAML) of `udav run` and `udav demo`.
+
+Validated on load: unknown keys get a did-you-mean, missing flight folders and
+impossible combinations get one line naming the key and the fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from scenes.config import from_dict, load_mapping
+from scenes.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SyntheticFlight:
+    """Generate the embedded synthetic sample flight instead of reading a folder."""
+
+    seed: int = 0
+    n_frames: int | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+@dataclass(frozen=True)
+class FlightEntry:
+    """One flight: a folder in the real-flight layout, or `synthetic: {...}`."""
+
+    path: Path | None = None
+    name: str | None = None
+    synthetic: SyntheticFlight | None = None
+    n_test_frames: int | None = None
+    test_fraction: float | None = 0.3
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    block_size: int = 10
+    seed: int = 0
+    val_fraction: float = 0.0
+
+
+@dataclass(frozen=True)
+class SegmentationStage:
+    """`config` is a segmentation config mapping (see `udav segment train --help`)."""
+
+    enabled: bool = True
+    config: dict[str, Any] = field(default_factory=dict)
+    source: Literal["predicted", "labels"] = "predicted"
+
+
+@dataclass(frozen=True)
+class ClassicalUdav:
+    enabled: bool = True
+    k: int = 5
+    k_ref: int = 5
+    taus: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    tau: float = 0.1
+    perturbation: str = "probabilities"
+
+
+@dataclass(frozen=True)
+class VlmStage:
+    """VLM planner rows. backend none skips them (the report says how to add them)."""
+
+    backend: Literal["none", "transformers", "openai"] = "none"
+    model: str = "Qwen/Qwen2.5-VL-7B-Instruct"
+    adapter: str | None = None
+    base_urls: tuple[str, ...] = ()
+    api_key_env: str = "OPENAI_API_KEY"
+    modes: tuple[str, ...] = ("deterministic", "medoid", "udav")
+    k: int = 5
+    k_ref: int = 5
+    taus: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
+    tau: float = 0.1
+    temperature: float = 0.7
+    top_p: float = 0.9
+    max_pixels: int = 768 * 28 * 28
+    convention: Literal["input_px", "image1_px", "norm1000"] = "input_px"
+    timeout_s: float = 120.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Planners:
+    human: bool = True
+    astar: bool = True
+    astar_connectivity: int = 8
+    classical_udav: ClassicalUdav = field(default_factory=ClassicalUdav)
+    vlm: VlmStage = field(default_factory=VlmStage)
+
+
+@dataclass(frozen=True)
+class Seeds:
+    split: int = 0
+    segmentation: int = 0
+    sampling: int = 0
+    bootstrap: int = 0
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything `udav run` needs. Relative paths resolve against the config file's folder."""
+
+    flights: tuple[FlightEntry, ...]
+    name: str = "run"
+    out_dir: Path = Path("runs/run")
+    split: SplitConfig = field(default_factory=SplitConfig)
+    classes: Path | None = None
+    costs: dict[str, Any] = field(default_factory=dict)
+    registration: dict[str, Any] = field(default_factory=dict)
+    segmentation: SegmentationStage = field(default_factory=SegmentationStage)
+    planners: Planners = field(default_factory=Planners)
+    m: int = 16
+    seeds: Seeds = field(default_factory=Seeds)
+    report_queries: int = 3
+
+    def __post_init__(self) -> None:
+        if not self.flights:
+            raise ConfigError("at least one flight is needed.", key="flights",
+                              fix="add '- path: FLIGHT_DIR' or '- synthetic: {}'")
+        if self.m < 2:
+            raise ConfigError(f"m must be >= 2, got {self.m}.", key="m")
+
+
+def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
+    flights = []
+    names: set[str] = set()
+    for i, fl in enumerate(cfg.flights):
+        key = f"flights[{i}]"
+        if (fl.path is None) == (fl.synthetic is None):
+            raise ConfigError("give exactly one of 'path' or 'synthetic'.", key=key, path=path)
+        if fl.path is not None:
+            p = fl.path if fl.path.is_absolute() else (base / fl.path)
+            if not p.is_dir():
+                raise ConfigError(f"flight folder {p} does not exist.", key=f"{key}.path", path=path,
+                                  fix="point it at a folder in the real-flight layout (see README)")
+            fl = replace(fl, path=p)
+        if fl.test_fraction is not None and not 0.0 < fl.test_fraction < 1.0 and fl.n_test_frames is None:
+            raise ConfigError(f"test_fraction {fl.test_fraction} is not in (0, 1).",
+                              key=f"{key}.test_fraction", path=path)
+        nm = fl.name or (fl.path.name if fl.path else f"S{i + 1}")
+        if nm in names:
+            raise ConfigError(f"two flights are named {nm!r}.", key=f"{key}.name", path=path,
+                              fix="give each flight a distinct 'name'")
+        names.add(nm)
+        flights.append(replace(fl, name=nm))
+    out = cfg.out_dir if cfg.out_dir.is_absolute() else Path.cwd() / cfg.out_dir
+    classes = cfg.classes
+    if classes is not None and not classes.is_absolute():
+        classes = base / classes
+    vlm = cfg.planners.vlm
+    if vlm.backend == "openai" and not vlm.base_urls:
+        raise ConfigError("backend 'openai' needs base_urls.", key="planners.vlm.base_urls", path=path,
+                          fix="e.g. base_urls: ['http://localhost:8000/v1']")
+    for mode in vlm.modes:
+        if mode not in ("deterministic", "medoid", "medoid10", "udav"):
+            raise ConfigError(f"unknown mode {mode!r}.", key="planners.vlm.modes", path=path,
+                              fix="use deterministic, medoid, medoid10, udav")
+    return replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
+
+
+def load_run_config(path: str | Path, *, out_dir: str | Path | None = None) -> RunConfig:
+    path = Path(path)
+    data = load_mapping(path)
+    if out_dir is not None:
+        data["out_dir"] = str(out_dir)
+    cfg = from_dict(RunConfig, data, path=path)
+    return _resolve(cfg, path.resolve().parent, path)
+
+
+def run_config_from_mapping(data: dict[str, Any], base: Path | None = None) -> RunConfig:
+    cfg = from_dict(RunConfig, data)
+    return _resolve(cfg, base or Path.cwd(), None)
