@@ -1,0 +1,735 @@
+"""LabelMe JSON: reading, validation, rasterising to class masks, writing.
+
+A LabelMe file (``version``, ``flags``, ``shapes``, ``imagePath``, ``imageData``,
+``imageHeight``, ``imageWidth``) holds an ordered list of shapes, each with a ``label``,
+``points`` ([[x, y], ...] float pixels), ``shape_type``, ``group_id``, ``flags`` and, for
+``mask`` shapes, a base64 PNG patch. Every shape type LabelMe writes is supported:
+
+=====================  ======  ==================================================
+shape_type             points  geometry
+=====================  ======  ==================================================
+polygon (or missing)   >= 3    closed polygon; self-intersections repaired
+rectangle              2 (4)   axis-aligned box with the 2 points as corners
+                               (4 points, as some exporters write, = polygon)
+oriented_rectangle     4       polygon through the 4 corners
+circle                 2       centre and a point on the circumference
+line                   2       segment of width ``line_width_px``
+linestrip              >= 2    polyline of width ``line_width_px`` (round joints)
+point                  1       disc of radius ``point_radius_px``
+points                 >= 1    one such disc per point
+mask                   2       the PNG patch, top-left corner at the first point
+=====================  ======  ==================================================
+
+Coordinates are the toolkit's image convention (DESIGN.md): x right, y down, the
+centre of the top-left pixel at (0, 0) -- the same convention LabelMe's own
+exporter (PIL drawing) uses, so masks agree with ``labelme_export_json`` up to the
+boundary pixels.
+
+Rasterising rules (what pixel a shape marks):
+
+- polygon-like shapes (polygon, rectangle, oriented_rectangle) are filled with
+  OpenCV's ``fillPoly`` at 1/256 px vertex precision, boundary-inclusive like LabelMe's
+  ``outline=1, fill=1``: the pixels whose centre lies inside the polygon plus those its
+  edges pass through. Tolerance (OpenCV's edge stepping): only pixels whose centre is
+  within 0.5 px of an edge may be missed, and marked pixels lie within about 1 px of the
+  polygon (property-tested). Vertices on pixel centres (integer coordinates) give exact
+  axis-aligned boxes and 45-degree edges. A self-intersecting polygon is first repaired
+  with ``shapely.make_valid(method="structure")``, which keeps the union of the
+  enclosed areas (a bow-tie becomes its two triangles; a loop that crosses itself
+  leaves no hole). A polygon of zero area (collinear points) marks its outline as a
+  1 px line (pixel centres within 0.5 px).
+- circle, point and points: the pixels whose centre is within the radius, and always
+  the pixel nearest the centre.
+- line and linestrip: the pixels whose centre is within ``line_width_px / 2`` of the
+  polyline (at least 0.5 px, so a line is never broken).
+- mask: the patch's true pixels, placed with its top-left pixel at the rounded first
+  point (the patch's own size wins over the second point, as in LabelMe >= 5.4),
+  clipped to the image.
+- Defaults ``line_width_px = 10`` and ``point_radius_px = 5`` are LabelMe's own
+  (``shape_to_mask(line_width=10, point_size=5)``).
+
+Shapes are painted in file order, so later shapes overwrite earlier ones; pixels of no
+shape stay 0 (``class_names[0]``, the background).
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import io
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path, PureWindowsPath
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from PIL import Image, ImageOps, UnidentifiedImageError
+
+from scenes.errors import DataFormatError, MissingFileError
+from scenes.io import atomic_write_text, read_json
+
+__all__ = [
+    "DEFAULT_LINE_WIDTH_PX",
+    "DEFAULT_POINT_RADIUS_PX",
+    "SHAPE_TYPES",
+    "LabelMeDoc",
+    "Shape",
+    "read_labelme",
+    "rasterize",
+    "shape_to_mask",
+    "shapes_of_label",
+    "write_labelme",
+]
+
+#: Every shape type LabelMe writes.
+SHAPE_TYPES: tuple[str, ...] = (
+    "polygon", "rectangle", "oriented_rectangle", "circle", "line", "linestrip",
+    "point", "points", "mask",
+)
+
+#: LabelMe's defaults for line width and point radius, in pixels.
+DEFAULT_LINE_WIDTH_PX = 10.0
+DEFAULT_POINT_RADIUS_PX = 5.0
+
+#: Version string written by :func:`write_labelme` (LabelMe 5.x opens it without warning).
+LABELME_VERSION = "5.5.0"
+
+#: Coordinates beyond this magnitude are rejected: they are not annotations of any real
+#: frame and would overflow OpenCV's fixed-point rasteriser.
+MAX_ABS_COORD_PX = 1.0e6
+#: Largest accepted imageHeight / imageWidth.
+MAX_IMAGE_SIDE_PX = 100_000
+
+_SHIFT = 8  # fillPoly fixed-point bits: vertices at 1/256 px
+
+_POINT_COUNTS: dict[str, tuple[int, int | None]] = {  # (min, max) points per shape type
+    "polygon": (3, None),
+    "rectangle": (2, 4),
+    "oriented_rectangle": (4, 4),
+    "circle": (2, 2),
+    "line": (2, 2),
+    "linestrip": (2, None),
+    "point": (1, 1),
+    "points": (1, None),
+    "mask": (2, 2),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """One LabelMe shape.
+
+    Attributes:
+        label: the annotation label (class name before any mapping).
+        shape_type: one of :data:`SHAPE_TYPES` (files without ``shape_type`` give "polygon").
+        points: (K, 2) float64 read-only, x/y image pixels (toolkit convention).
+        group_id: LabelMe's instance group, or None.
+        flags: the shape's flags (label -> bool).
+        mask: for ``mask`` shapes, the (h, w) bool patch; else None.
+        description: LabelMe's free-text description ("" when absent).
+    """
+
+    label: str
+    shape_type: str
+    points: NDArray[np.float64]
+    group_id: int | None = None
+    flags: dict[str, Any] = field(default_factory=dict)
+    mask: NDArray[np.bool_] | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        try:
+            pts = np.array(self.points, dtype=np.float64).reshape(-1, 2)
+        except (TypeError, ValueError) as err:
+            raise DataFormatError(f"shape {self.label!r}: points must be (K, 2) numbers "
+                                  f"({err}).") from None
+        pts.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+        if self.mask is not None:
+            m = np.array(self.mask, dtype=bool)
+            m.setflags(write=False)
+            object.__setattr__(self, "mask", m)
+        problem = _shape_problem(self.shape_type, pts, self.mask)
+        if problem:
+            raise DataFormatError(f"shape {self.label!r}: {problem}")
+
+
+@dataclass(frozen=True, eq=False)
+class LabelMeDoc:
+    """A parsed, validated LabelMe file.
+
+    Attributes:
+        path: the JSON file.
+        image_height, image_width: ``imageHeight`` / ``imageWidth`` in pixels.
+        shapes: the shapes in file order.
+        image_path: ``imagePath`` resolved against the JSON's folder (None when absent).
+        image_data: the decoded bytes of embedded ``imageData`` (None when null).
+        version: the file's LabelMe version ("" when absent).
+        flags: the file-level flags.
+    """
+
+    path: Path
+    image_height: int
+    image_width: int
+    shapes: tuple[Shape, ...]
+    image_path: Path | None = None
+    image_data: bytes | None = None
+    version: str = ""
+    flags: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The label of every shape, in file order."""
+        return tuple(s.label for s in self.shapes)
+
+    def load_image(self) -> NDArray[np.uint8]:
+        """The annotated image as (H, W, 3) uint8 RGB, EXIF orientation applied.
+
+        Embedded ``imageData`` wins over ``imagePath`` (LabelMe's rule). Raises
+        :class:`MissingFileError` when neither is available and :class:`DataFormatError`
+        when the image cannot be decoded or its size differs from imageHeight/imageWidth.
+        """
+        with self._open_image() as img:
+            try:
+                return np.asarray(ImageOps.exif_transpose(img).convert("RGB"), dtype=np.uint8)
+            except (OSError, ValueError) as err:  # truncated or corrupt pixel data
+                raise DataFormatError(f"cannot decode the image ({err}).", path=self.path,
+                                      fix="re-export the frame as PNG or JPEG") from None
+
+    def _open_image(self) -> Image.Image:
+        """Open (lazily) the image and check its size; the caller closes it."""
+        if self.image_data is not None:
+            source: Any = io.BytesIO(self.image_data)
+            where = "embedded imageData"
+        elif self.image_path is not None:
+            if not self.image_path.is_file():
+                raise MissingFileError(
+                    self.image_path, f"image referenced by imagePath of {self.path}",
+                    "put the frame beside the JSON or correct imagePath",
+                )
+            source = self.image_path
+            where = f"image {self.image_path}"
+        else:
+            raise MissingFileError(self.path, "image (imageData is null and imagePath empty)",
+                                   "set imagePath to the frame's file")
+        try:
+            img = Image.open(source)
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as err:
+            raise DataFormatError(f"cannot decode the {where} ({err}).", path=self.path,
+                                  fix="re-export the frame as PNG or JPEG") from None
+        w, h = _oriented_size(img)
+        if (h, w) != (self.image_height, self.image_width):
+            img.close()
+            raise DataFormatError(
+                f"{where} is {w}x{h} (WxH) but imageWidth x imageHeight is "
+                f"{self.image_width}x{self.image_height}.", path=self.path,
+                fix="point imagePath at the annotated frame or correct imageHeight/imageWidth",
+            )
+        return img
+
+
+def _oriented_size(img: Image.Image) -> tuple[int, int]:
+    """(width, height) after EXIF orientation, read from the header only."""
+    w, h = img.size
+    try:
+        orientation = img.getexif().get(0x0112, 1)
+    except Exception:  # a broken EXIF block is no reason to refuse the image
+        orientation = 1
+    return (h, w) if orientation in (5, 6, 7, 8) else (w, h)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def read_labelme(json_path: str | Path, root: str | Path | None = None, *,
+                 check_image: bool = True) -> LabelMeDoc:
+    """Parse and validate a LabelMe JSON file.
+
+    Args:
+        json_path: the file.
+        root: the dataset root; an ``imagePath`` that resolves outside it is refused
+            (unless ``imageData`` is embedded: then the path is never opened). None: no
+            containment check (any relative or absolute path is accepted).
+        check_image: when the image is available (embedded, or the file exists), read its
+            header and refuse a size that differs from imageHeight/imageWidth.
+
+    Missing ``imageHeight``/``imageWidth`` (very old files) are taken from the image when it
+    is available. Every problem raises one :class:`DataFormatError` naming the file and, for
+    shapes, the shape index.
+    """
+    path = Path(json_path)
+    raw = read_json(path, "LabelMe JSON")
+    if not isinstance(raw, dict):
+        raise DataFormatError(f"expected a JSON object, got {type(raw).__name__}.", path=path,
+                              fix="a LabelMe file is an object with 'shapes', 'imagePath', ...")
+    if "shapes" not in raw:
+        raise DataFormatError("missing key 'shapes'.", path=path,
+                              fix="save the file with LabelMe or add \"shapes\": []")
+    if not isinstance(raw["shapes"], list):
+        raise DataFormatError(f"'shapes' must be a list, got {type(raw['shapes']).__name__}.",
+                              path=path)
+
+    image_data = _decode_image_data(raw.get("imageData"), path)
+    # with the image embedded the path is never opened: an annotator's stale absolute or
+    # escaping imagePath is then kept for reference (no root check) rather than refused
+    image_path = _resolve_image_path(raw.get("imagePath"), path,
+                                     root if image_data is None else None)
+    shapes = tuple(_parse_shape(s, i, path) for i, s in enumerate(raw["shapes"]))
+    flags = raw.get("flags") or {}
+    if not isinstance(flags, dict):
+        raise DataFormatError(f"'flags' must be an object, got {type(flags).__name__}.", path=path)
+    version = raw.get("version") or ""
+    if not isinstance(version, str):
+        raise DataFormatError(f"'version' must be a string, got {version!r}.", path=path)
+
+    height = _image_side(raw, "imageHeight", path)
+    width = _image_side(raw, "imageWidth", path)
+    doc = LabelMeDoc(path=path, image_height=height or 0, image_width=width or 0, shapes=shapes,
+                     image_path=image_path, image_data=image_data, version=version, flags=flags)
+    available = image_data is not None or (image_path is not None and image_path.is_file())
+    if height is None or width is None:
+        if not available:
+            missing = "imageHeight" if height is None else "imageWidth"
+            raise DataFormatError(f"missing key {missing!r} and no image to take the size from.",
+                                  path=path, fix="add imageHeight and imageWidth (pixels)")
+        w, h = _size_of(doc)
+        doc = LabelMeDoc(path=path, image_height=h, image_width=w, shapes=shapes,
+                         image_path=image_path, image_data=image_data, version=version,
+                         flags=flags)
+    elif check_image and available:
+        doc._open_image().close()
+    return doc
+
+
+def _size_of(doc: LabelMeDoc) -> tuple[int, int]:
+    source: Any = io.BytesIO(doc.image_data) if doc.image_data is not None else doc.image_path
+    try:
+        with Image.open(source) as img:
+            return _oriented_size(img)
+    except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as err:
+        raise DataFormatError(f"cannot decode the image ({err}).", path=doc.path) from None
+
+
+def _image_side(raw: dict[str, Any], key: str, path: Path) -> int | None:
+    if key not in raw or raw[key] is None:
+        return None
+    value = raw[key]
+    if not _is_whole(value):
+        raise DataFormatError(f"{key} must be a positive integer, got {value!r}.", path=path)
+    if not 1 <= int(value) <= MAX_IMAGE_SIDE_PX:
+        raise DataFormatError(f"{key} = {value} outside 1..{MAX_IMAGE_SIDE_PX}.", path=path)
+    return int(value)
+
+
+def _is_whole(value: Any) -> bool:
+    """True for an int, or a float with an integral finite value (JSON may write 540.0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(value)) and float(value).is_integer()
+
+
+def _decode_image_data(value: Any, path: Path) -> bytes | None:
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str):
+        raise DataFormatError(f"imageData must be a base64 string or null, got "
+                              f"{type(value).__name__}.", path=path)
+    try:
+        return base64.b64decode(value, validate=False)
+    except (binascii.Error, ValueError) as err:
+        raise DataFormatError(f"imageData is not valid base64 ({err}).", path=path,
+                              fix="set imageData to null and use imagePath") from None
+
+
+def _resolve_image_path(value: Any, json_path: Path, root: str | Path | None) -> Path | None:
+    """``imagePath`` against the JSON's folder; refused when it escapes ``root``."""
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str):
+        raise DataFormatError(f"imagePath must be a string, got {type(value).__name__}.",
+                              path=json_path)
+    # LabelMe on Windows writes backslashes; a POSIX path never contains one legitimately.
+    rel = PureWindowsPath(value).as_posix() if "\\" in value else value
+    if "\x00" in rel:
+        raise DataFormatError("imagePath contains a NUL character.", path=json_path)
+    candidate = Path(rel) if Path(rel).is_absolute() else json_path.parent / rel
+    resolved = Path(os.path.realpath(candidate))
+    if root is not None:
+        root_resolved = Path(os.path.realpath(root))
+        if not resolved.is_relative_to(root_resolved):
+            raise DataFormatError(
+                f"imagePath {value!r} resolves to {resolved}, outside the dataset root "
+                f"{root_resolved}.", path=json_path,
+                fix="keep frames inside the dataset folder and use a relative imagePath",
+            )
+    return resolved
+
+
+def _parse_shape(raw: Any, index: int, path: Path) -> Shape:
+    def fail(msg: str, fix: str | None = None) -> DataFormatError:
+        return DataFormatError(f"shape {index}: {msg}", path=path, fix=fix)
+
+    if not isinstance(raw, dict):
+        raise fail(f"expected an object, got {type(raw).__name__}.")
+    for key in ("label", "points"):
+        if key not in raw:
+            raise fail(f"missing key {key!r}.")
+    label = raw["label"]
+    if not isinstance(label, str):
+        raise fail(f"label must be a string, got {label!r}.")
+    shape_type = raw.get("shape_type") or "polygon"  # files before LabelMe 3 have none
+    if shape_type not in SHAPE_TYPES:
+        raise fail(f"label {label!r}: unknown shape_type {shape_type!r}; expected one of "
+                   f"{', '.join(SHAPE_TYPES)}.")
+    points = _parse_points(raw["points"], fail, label)
+    group_id = raw.get("group_id")
+    if group_id is not None and (isinstance(group_id, bool) or not isinstance(group_id, int)):
+        raise fail(f"label {label!r}: group_id must be an integer or null, got {group_id!r}.")
+    flags = raw.get("flags") or {}
+    if not isinstance(flags, dict):
+        raise fail(f"label {label!r}: flags must be an object, got {flags!r}.")
+    description = raw.get("description") or ""
+    if not isinstance(description, str):
+        raise fail(f"label {label!r}: description must be a string.")
+    mask = None
+    if shape_type == "mask":
+        mask = _decode_mask(raw.get("mask"), fail, label)
+    problem = _shape_problem(shape_type, points, mask)
+    if problem:
+        raise fail(f"label {label!r}: {problem}")
+    return Shape(label=label, shape_type=shape_type, points=points, group_id=group_id,
+                 flags=flags, mask=mask, description=description)
+
+
+def _parse_points(value: Any, fail: Any, label: str) -> NDArray[np.float64]:
+    if not isinstance(value, list) or not all(
+        isinstance(p, list) and len(p) == 2
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in p)
+        for p in value
+    ):
+        raise fail(f"label {label!r}: points must be a list of [x, y] number pairs.")
+    pts = np.array(value, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(pts)):
+        raise fail(f"label {label!r}: points contain NaN or infinity.")
+    if np.any(np.abs(pts) > MAX_ABS_COORD_PX):
+        raise fail(f"label {label!r}: a point lies more than {MAX_ABS_COORD_PX:g} px from the "
+                   "image origin.", "correct the coordinates (pixels of this frame)")
+    return pts
+
+
+def _decode_mask(value: Any, fail: Any, label: str) -> NDArray[np.bool_]:
+    if not isinstance(value, str) or not value:
+        raise fail(f"label {label!r}: a 'mask' shape needs a base64 PNG in 'mask'.")
+    try:
+        data = base64.b64decode(value, validate=False)
+        with Image.open(io.BytesIO(data)) as img:
+            arr: NDArray[Any] = np.asarray(img)
+    except (binascii.Error, ValueError, UnidentifiedImageError, OSError,
+            Image.DecompressionBombError) as err:
+        raise fail(f"label {label!r}: cannot decode the mask patch ({err}).") from None
+    if arr.ndim == 3:
+        arr = np.asarray(arr.any(axis=2))
+    if arr.ndim != 2 or arr.size == 0:
+        raise fail(f"label {label!r}: mask patch has shape {arr.shape}, expected (h, w).")
+    return arr.astype(bool)
+
+
+def _shape_problem(shape_type: str, points: NDArray[np.float64],
+                   mask: NDArray[np.bool_] | None) -> str | None:
+    """Why (shape_type, points, mask) is not a valid shape, or None."""
+    if shape_type not in _POINT_COUNTS:
+        return f"unknown shape_type {shape_type!r}; expected one of {', '.join(SHAPE_TYPES)}."
+    lo, hi = _POINT_COUNTS[shape_type]
+    n = len(points)
+    if n < lo or (hi is not None and n > hi) or (shape_type == "rectangle" and n == 3):
+        want = (f"{lo}" if lo == hi else "2 (or 4)" if shape_type == "rectangle"
+                else f"at least {lo}")
+        return f"shape_type {shape_type!r} needs {want} points, got {n}."
+    if shape_type == "mask" and mask is None:
+        return "a 'mask' shape needs its patch."
+    if not np.all(np.isfinite(points)):
+        return "points contain NaN or infinity."
+    if np.any(np.abs(points) > MAX_ABS_COORD_PX):
+        return f"a point lies more than {MAX_ABS_COORD_PX:g} px from the image origin."
+    return None
+
+
+def shapes_of_label(doc: LabelMeDoc, label: str) -> tuple[Shape, ...]:
+    """The shapes of ``doc`` whose label is ``label`` (e.g. the ``ugv`` point), file order."""
+    return tuple(s for s in doc.shapes if s.label == label)
+
+
+# ----------------------------------------------------------------------- rasterising
+
+
+def rasterize(
+    json_path: str | Path | LabelMeDoc,
+    class_names: Sequence[str] | Any,
+    *,
+    unknown: Literal["error", "ignore"] = "error",
+    mapping: Mapping[str, str | None] | None = None,
+    root: str | Path | None = None,
+    line_width_px: float = DEFAULT_LINE_WIDTH_PX,
+    point_radius_px: float = DEFAULT_POINT_RADIUS_PX,
+) -> NDArray[np.uint8]:
+    """Rasterise a LabelMe file to a class-id mask.
+
+    Args:
+        json_path: the LabelMe file (or an already read :class:`LabelMeDoc`).
+        class_names: class names in id order (``class_names[i]`` gets id ``i``; index 0 is
+            the background), or a :class:`scenes.classes.ClassMap`.
+        unknown: what a label not in ``class_names`` (after ``mapping``) does: "error"
+            raises :class:`DataFormatError` naming the file, shape, label and class names;
+            "ignore" skips the shape.
+        mapping: label renames applied first, e.g. ``{"stone": "rock"}``; a value of None
+            drops that label's shapes (e.g. ``{"ugv": None}`` for the UGV marker point).
+        root: dataset root for the imagePath containment check (see :func:`read_labelme`).
+        line_width_px: width of line/linestrip shapes (LabelMe's default 10).
+        point_radius_px: radius of point/points discs (LabelMe's default 5).
+
+    Returns:
+        (imageHeight, imageWidth) uint8, shapes painted in file order (later over earlier),
+        0 where no shape lies. Rules per shape type: see the module docstring.
+    """
+    names = _class_names(class_names)
+    if unknown not in ("error", "ignore"):
+        raise DataFormatError(f"unknown={unknown!r}; expected 'error' or 'ignore'.")
+    if not (line_width_px > 0 and point_radius_px >= 0):
+        raise DataFormatError(f"line_width_px must be > 0 and point_radius_px >= 0, got "
+                              f"{line_width_px}, {point_radius_px}.")
+    doc = json_path if isinstance(json_path, LabelMeDoc) else read_labelme(json_path, root)
+    ids = {n: i for i, n in enumerate(names)}
+    mapping = dict(mapping or {})
+    out = np.zeros((doc.image_height, doc.image_width), dtype=np.uint8)
+    for index, shape in enumerate(doc.shapes):
+        label = mapping.get(shape.label, shape.label)
+        if label is None:
+            continue
+        if label not in ids:
+            if unknown == "ignore":
+                continue
+            renamed = f" (mapped from {shape.label!r})" if label != shape.label else ""
+            raise DataFormatError(
+                f"shape {index}: label {label!r}{renamed} is not a class; classes are "
+                f"{', '.join(names)}.", path=doc.path,
+                fix=f"pass mapping={{{label!r}: '<class>'}} or unknown='ignore', or add the "
+                    "class to the labels file",
+            )
+        _paint(out, shape, ids[label], line_width_px, point_radius_px)
+    return out
+
+
+def shape_to_mask(shape: Shape, height: int, width: int, *,
+                  line_width_px: float = DEFAULT_LINE_WIDTH_PX,
+                  point_radius_px: float = DEFAULT_POINT_RADIUS_PX) -> NDArray[np.bool_]:
+    """(height, width) bool: the pixels one shape marks (rules in the module docstring)."""
+    canvas = np.zeros((height, width), dtype=np.uint8)
+    _paint(canvas, shape, 1, line_width_px, point_radius_px)
+    return canvas.astype(bool)
+
+
+def _class_names(class_names: Any) -> tuple[str, ...]:
+    names = tuple(getattr(class_names, "names", class_names))
+    if not names or not all(isinstance(n, str) for n in names):
+        raise DataFormatError(f"class_names must be a non-empty sequence of strings, got "
+                              f"{class_names!r}.")
+    if len(set(names)) != len(names):
+        raise DataFormatError(f"class names repeat: {names}.")
+    if len(names) > 255:
+        raise DataFormatError(f"{len(names)} classes do not fit a uint8 mask (at most 255).")
+    return names
+
+
+def _paint(out: NDArray[np.uint8], shape: Shape, value: int, line_width_px: float,
+           point_radius_px: float) -> None:
+    """Paint ``value`` into ``out`` (H, W) where ``shape`` lies."""
+    pts = shape.points
+    st = shape.shape_type
+    if st == "rectangle" and len(pts) == 2:
+        (x0, y0), (x1, y1) = pts
+        _fill_polygon(out, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), value)
+    elif st in ("polygon", "rectangle", "oriented_rectangle"):
+        _fill_polygon(out, pts, value)
+    elif st == "circle":
+        _paint_disc(out, pts[0], float(np.hypot(*(pts[1] - pts[0]))), value)
+    elif st in ("point", "points"):
+        for p in pts:
+            _paint_disc(out, p, point_radius_px, value)
+    elif st in ("line", "linestrip"):
+        _paint_polyline(out, pts, line_width_px / 2.0, value)
+    elif st == "mask":
+        assert shape.mask is not None  # guaranteed by Shape validation
+        _paint_patch(out, pts[0], shape.mask, value)
+    else:  # unreachable: Shape validates shape_type
+        raise DataFormatError(f"unknown shape_type {st!r}.")
+
+
+def _fill_polygon(out: NDArray[np.uint8], xy: NDArray[np.float64], value: int) -> None:
+    """Boundary-inclusive fill of a polygon, repaired with shapely when self-intersecting.
+
+    Geometry reaching outside the image is clipped to the image area first: OpenCV
+    clamps sub-pixel spans beyond the border onto the border column, which would mark
+    pixels the polygon does not reach.
+    """
+    h, w = out.shape
+    inside = bool(np.all((xy >= -0.5) & (xy <= np.array([w - 0.5, h - 0.5]))))
+    poly = shapely.Polygon(xy)
+    if inside and poly.is_valid and poly.area > 0:
+        rings = [xy]
+    else:
+        geom = (poly if poly.is_valid else
+                shapely.make_valid(poly, method="structure", keep_collapsed=False))
+        if geom.is_empty or geom.area == 0:  # zero-area polygon: mark its outline, 1 px
+            _paint_polyline(out, np.vstack([xy, xy[:1]]), 0.5, value)
+            return
+        if not inside:
+            geom = shapely.clip_by_rect(geom, -0.5, -0.5, w - 0.5, h - 0.5)
+        rings = []
+        for part in getattr(geom, "geoms", [geom]):
+            if isinstance(part, shapely.Polygon) and not part.is_empty and part.area > 0:
+                rings.append(np.asarray(part.exterior.coords)[:-1])
+                rings.extend(np.asarray(r.coords)[:-1] for r in part.interiors)
+        if not rings:
+            return
+    fixed_rings = [np.rint(r * (1 << _SHIFT)).astype(np.int32) for r in rings]
+    cv2.fillPoly(out, fixed_rings, int(value), cv2.LINE_8, _SHIFT)  # even-odd over all rings
+
+
+def _window(out: NDArray[np.uint8], x0: float, y0: float, x1: float,
+            y1: float) -> tuple[slice, slice] | None:
+    """Row/col slices of pixels whose centres lie in [x0, x1] x [y0, y1], or None if none."""
+    h, w = out.shape
+    c0, c1 = max(math.ceil(x0), 0), min(math.floor(x1), w - 1)
+    r0, r1 = max(math.ceil(y0), 0), min(math.floor(y1), h - 1)
+    if c0 > c1 or r0 > r1:
+        return None
+    return slice(r0, r1 + 1), slice(c0, c1 + 1)
+
+
+def _paint_disc(out: NDArray[np.uint8], c: NDArray[np.float64], radius: float,
+                value: int) -> None:
+    win = _window(out, c[0] - radius, c[1] - radius, c[0] + radius, c[1] + radius)
+    if win is not None:
+        ys, xs = np.ogrid[win[0], win[1]]
+        inside = (xs - c[0]) ** 2 + (ys - c[1]) ** 2 <= radius * radius
+        out[win][inside] = value
+    col, row = int(np.rint(c[0])), int(np.rint(c[1]))
+    if 0 <= row < out.shape[0] and 0 <= col < out.shape[1]:
+        out[row, col] = value
+
+
+def _paint_polyline(out: NDArray[np.uint8], xy: NDArray[np.float64], half_width: float,
+                    value: int) -> None:
+    """Pixels within ``half_width`` (at least 0.5 px) of any segment (round caps and joints)."""
+    hw = max(half_width, 0.5)
+    for a, b in zip(xy[:-1], xy[1:], strict=True):
+        win = _window(out, min(a[0], b[0]) - hw, min(a[1], b[1]) - hw,
+                      max(a[0], b[0]) + hw, max(a[1], b[1]) + hw)
+        if win is None:
+            continue
+        ys, xs = np.ogrid[win[0], win[1]]
+        d = b - a
+        denom = float(d @ d)
+        if denom == 0.0:
+            t = np.zeros(np.broadcast_shapes(xs.shape, ys.shape))
+        else:
+            t = np.clip(((xs - a[0]) * d[0] + (ys - a[1]) * d[1]) / denom, 0.0, 1.0)
+        dist2 = (xs - a[0] - t * d[0]) ** 2 + (ys - a[1] - t * d[1]) ** 2
+        out[win][dist2 <= hw * hw] = value
+
+
+def _paint_patch(out: NDArray[np.uint8], corner: NDArray[np.float64], patch: NDArray[np.bool_],
+                 value: int) -> None:
+    h, w = out.shape
+    x1, y1 = (int(v) for v in np.rint(corner))
+    ph, pw = patch.shape
+    r0, r1 = max(y1, 0), min(y1 + ph, h)
+    c0, c1 = max(x1, 0), min(x1 + pw, w)
+    if r0 < r1 and c0 < c1:
+        sub = patch[r0 - y1:r1 - y1, c0 - x1:c1 - x1]
+        out[r0:r1, c0:c1][sub] = value
+
+
+# ------------------------------------------------------------------------- writing
+
+
+def write_labelme(
+    path: str | Path,
+    shapes: Iterable[Shape | Mapping[str, Any]],
+    image_path: str | Path,
+    height: int,
+    width: int,
+    *,
+    flags: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a LabelMe 5.x file (atomically) that LabelMe opens and :func:`read_labelme` reads.
+
+    Args:
+        path: the JSON file to write.
+        shapes: :class:`Shape` objects or mappings with ``label``, ``points`` ((K, 2) x/y px)
+            and optional ``shape_type`` (default "polygon"), ``group_id``, ``flags``, ``mask``
+            ((h, w) bool patch for mask shapes), ``description``.
+        image_path: the frame; a relative path is written as given (relative to the JSON's
+            folder), an absolute one is made relative to the JSON's folder.
+        height, width: the frame's size in pixels.
+        flags: file-level flags.
+
+    ``imageData`` is written as null (the frame stays a separate file).
+    """
+    path = Path(path)
+    ip = Path(image_path)
+    if ip.is_absolute():
+        ip = Path(os.path.relpath(ip, path.parent.resolve()))
+    records = []
+    for i, s in enumerate(shapes):
+        shape = s if isinstance(s, Shape) else _shape_from_mapping(s, i, path)
+        mask_b64 = None
+        if shape.mask is not None:
+            buf = io.BytesIO()
+            # 0/1 grey PNG, exactly what LabelMe itself stores (utils.img_arr_to_b64)
+            Image.fromarray(shape.mask.astype(np.uint8)).save(buf, "PNG")
+            mask_b64 = base64.b64encode(buf.getvalue()).decode("ascii")
+        records.append({
+            "label": shape.label,
+            "points": shape.points.tolist(),
+            "group_id": shape.group_id,
+            "description": shape.description,
+            "shape_type": shape.shape_type,
+            "flags": dict(shape.flags),
+            "mask": mask_b64,
+        })
+    for key, value in (("height", height), ("width", width)):
+        if not _is_whole(value) or not 1 <= value <= MAX_IMAGE_SIDE_PX:
+            raise DataFormatError(f"{key} must be an integer in 1..{MAX_IMAGE_SIDE_PX}, "
+                                  f"got {value!r}.", path=path)
+    doc = {
+        "version": LABELME_VERSION,
+        "flags": dict(flags or {}),
+        "shapes": records,
+        "imagePath": ip.as_posix(),
+        "imageData": None,
+        "imageHeight": int(height),
+        "imageWidth": int(width),
+    }
+    return atomic_write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+
+
+def _shape_from_mapping(s: Mapping[str, Any], index: int, path: Path) -> Shape:
+    try:
+        return Shape(label=str(s["label"]), shape_type=s.get("shape_type") or "polygon",
+                     points=np.asarray(s["points"], dtype=np.float64),
+                     group_id=s.get("group_id"), flags=dict(s.get("flags") or {}),
+                     mask=s.get("mask"), description=s.get("description") or "")
+    except KeyError as err:
+        raise DataFormatError(f"shape {index}: missing key {err.args[0]!r}.", path=path) from None
+    except DataFormatError as err:
+        raise DataFormatError(f"shape {index}: {err}", path=path) from None
+    except (TypeError, ValueError) as err:
+        raise DataFormatError(f"shape {index}: points must be (K, 2) numbers ({err}).",
+                              path=path) from None
