@@ -72,7 +72,7 @@ def _coerce(value: Any, tp: Any, key: str, path: Path | None) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
                 raise ConfigError(f"expected {len(args)} items, got {len(value)}.", key=key, path=path)
-            return tuple(_coerce(v, a, f"{key}[{i}]", path) for i, (v, a) in enumerate(zip(args, value, strict=True)))
+            return tuple(_coerce(v, a, f"{key}[{i}]", path) for i, (v, a) in enumerate(zip(value, args, strict=True)))
         inner = args[0] if args else Any
         items = [_coerce(v, inner, f"{key}[{i}]", path) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items

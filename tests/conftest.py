@@ -1,0 +1,31 @@
+"""Shared fixtures: a tiny synthetic flight generated once per test session.
+
+``sample_flight`` is the flight folder (real-flight layout + ``ground_truth/``),
+``sample_flight_data`` the validated :class:`scenes.flight.FlightData`. Both are
+read-only by convention: a test that modifies files must copy the folder first
+(``shutil.copytree(sample_flight, tmp_path / "f")``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from scenes.flight import FlightData, read_flight
+from scenes.synthetic import SyntheticConfig, generate_flight
+
+#: The configuration behind ``sample_flight`` (24 frames of 480x270, 4 planning frames).
+SAMPLE_CONFIG = SyntheticConfig.tiny(seed=7)
+
+
+@pytest.fixture(scope="session")
+def sample_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Path to a tiny generated flight (see ``SAMPLE_CONFIG``); generated once per session."""
+    return generate_flight(tmp_path_factory.mktemp("sample_flight") / "flight", SAMPLE_CONFIG)
+
+
+@pytest.fixture(scope="session")
+def sample_flight_data(sample_flight: Path) -> FlightData:
+    """``read_flight(sample_flight)``."""
+    return read_flight(sample_flight)
