@@ -1,0 +1,271 @@
+"""Statistics over scored predictions: summaries, Spearman, paired tests, Holm, quintiles.
+
+All functions take the ``per_query`` DataFrame of :mod:`eval.scoring` (or plain arrays)
+and return frozen dataclasses or DataFrames. Errors are taken over rows with
+``scored == True``; Valid % is over all rows (missing predictions included). Tests are
+scipy's (``spearmanr``, ``wilcoxon``); the bootstrap and Holm's step-down are a few
+vectorised numpy lines that scipy does not offer in this form (scipy.stats.bootstrap
+has no paired-difference shortcut and no Holm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy import stats as sps
+
+from scenes.errors import DataFormatError
+
+COMBINED = "Combined"
+STAT_COLUMNS: tuple[str, ...] = ("mean", "std", "median", "p90", "p95", "n", "n_total", "valid_pct")
+
+
+def describe(values: ArrayLike) -> dict[str, float]:
+    """mean, std (ddof=1), median, P90, P95 (numpy linear percentiles) and n of finite values."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return {"mean": np.nan, "std": np.nan, "median": np.nan, "p90": np.nan, "p95": np.nan, "n": 0}
+    p50, p90, p95 = np.percentile(v, [50, 90, 95])
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else np.nan,
+            "median": float(p50), "p90": float(p90), "p95": float(p95), "n": int(len(v))}
+
+
+def summarize(per_query: pd.DataFrame, metrics: Sequence[str] = ("ade", "mid_ade", "chamfer",
+              "hausdorff", "fde"), by: Sequence[str] = ("method", "dataset"),
+              combined: bool = True) -> pd.DataFrame:
+    """Long summary: one row per group in ``by`` and metric, with :data:`STAT_COLUMNS`.
+
+    With ``combined`` and "dataset" in ``by``, every method also gets a dataset
+    "Combined" group over all its rows.
+    """
+    missing = [c for c in (*metrics, *by) if c not in per_query.columns]
+    if missing:
+        raise DataFormatError(f"per_query has no columns {missing}; have {list(per_query.columns)}.")
+    df = per_query
+    if combined and "dataset" in by and df["dataset"].nunique() > 1:
+        df = pd.concat([df, df.assign(dataset=COMBINED)], ignore_index=True)
+    out = []
+    for key, g in df.groupby(list(by), sort=False):
+        key = key if isinstance(key, tuple) else (key,)
+        scored = g[g["scored"].astype(bool)]
+        valid_pct = 100.0 * float(g["valid"].astype(bool).mean()) if len(g) else np.nan
+        for metric in metrics:
+            d = describe(scored[metric])
+            out.append({**dict(zip(by, key, strict=True)), "metric": metric, **d,
+                        "n_total": int(len(g)), "valid_pct": valid_pct})
+    return pd.DataFrame(out, columns=[*by, "metric", *STAT_COLUMNS])
+
+
+@dataclass(frozen=True)
+class SpearmanResult:
+    rho: float
+    p: float
+    n: int
+
+
+def spearman(x: ArrayLike, y: ArrayLike) -> SpearmanResult:
+    """Spearman rank correlation of paired finite values (scipy.stats.spearmanr)."""
+    a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if a.shape != b.shape:
+        raise DataFormatError(f"spearman needs paired values, got shapes {a.shape} and {b.shape}.")
+    keep = np.isfinite(a) & np.isfinite(b)
+    if keep.sum() < 3:
+        raise DataFormatError(f"spearman needs >= 3 finite pairs, got {int(keep.sum())}.")
+    res = sps.spearmanr(a[keep], b[keep])
+    return SpearmanResult(float(res.statistic), float(res.pvalue), int(keep.sum()))
+
+
+def bootstrap_mean_ci(values: ArrayLike, *, n_boot: int = 10_000, level: float = 0.95,
+                      seed: int = 0, chunk: int = 1_000) -> tuple[float, float]:
+    """Percentile bootstrap CI of the mean (vectorised: ``chunk`` resamples per draw)."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = np.empty(n_boot)
+    for lo in range(0, n_boot, chunk):
+        k = min(chunk, n_boot - lo)
+        means[lo:lo + k] = v[rng.integers(0, len(v), size=(k, len(v)))].mean(axis=1)
+    alpha = (1.0 - level) / 2.0
+    lo_q, hi_q = np.quantile(means, [alpha, 1.0 - alpha])
+    return float(lo_q), float(hi_q)
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Candidate vs baseline on the same queries; ``improvement = baseline - candidate`` (px).
+
+    Attributes:
+        n: paired queries (both scored).
+        mean_baseline, mean_candidate: mean errors on those queries.
+        mean_improvement: mean of baseline - candidate (positive: candidate better).
+        ci_low, ci_high: seeded percentile bootstrap CI of ``mean_improvement``.
+        frac_improved: fraction of queries with candidate < baseline.
+        p_two_sided: Wilcoxon signed-rank, two-sided.
+        p_one_sided: Wilcoxon signed-rank, H1: candidate < baseline.
+        p_holm: Holm-adjusted one-sided p when part of a family (else equal to p_one_sided).
+    """
+
+    baseline: str
+    candidate: str
+    metric: str
+    n: int
+    mean_baseline: float
+    mean_candidate: float
+    mean_improvement: float
+    ci_low: float
+    ci_high: float
+    frac_improved: float
+    p_two_sided: float
+    p_one_sided: float
+    p_holm: float
+    n_boot: int
+    seed: int
+
+
+def paired_compare(baseline: ArrayLike, candidate: ArrayLike, *, baseline_name: str = "baseline",
+                   candidate_name: str = "candidate", metric: str = "ade", n_boot: int = 10_000,
+                   seed: int = 0, level: float = 0.95) -> PairedComparison:
+    """Paired comparison of two error arrays aligned by query (pairs with a NaN are dropped)."""
+    a, b = np.asarray(baseline, dtype=np.float64), np.asarray(candidate, dtype=np.float64)
+    if a.shape != b.shape:
+        raise DataFormatError(f"paired comparison needs aligned arrays, got {a.shape} and {b.shape}.")
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+    if len(a) == 0:
+        raise DataFormatError(f"no query is scored for both {baseline_name!r} and {candidate_name!r}.")
+    diff = a - b
+    if np.all(diff == 0):
+        p2 = p1 = 1.0
+    else:
+        p2 = float(sps.wilcoxon(a, b, alternative="two-sided").pvalue)
+        p1 = float(sps.wilcoxon(a, b, alternative="greater").pvalue)
+    lo, hi = bootstrap_mean_ci(diff, n_boot=n_boot, level=level, seed=seed)
+    return PairedComparison(baseline_name, candidate_name, metric, int(len(a)), float(a.mean()),
+                            float(b.mean()), float(diff.mean()), lo, hi, float((b < a).mean()),
+                            p2, p1, p1, n_boot, seed)
+
+
+def holm(pvalues: ArrayLike) -> NDArray[np.float64]:
+    """Holm-Bonferroni step-down adjusted p-values (same order as given, capped at 1)."""
+    p = np.asarray(pvalues, dtype=np.float64)
+    n = len(p)
+    order = np.argsort(p, kind="stable")
+    adj_sorted = np.maximum.accumulate((n - np.arange(n)) * p[order])
+    out = np.empty(n)
+    out[order] = np.minimum(adj_sorted, 1.0)
+    return out
+
+
+def paired_table(per_query: pd.DataFrame, baseline: str, candidates: Sequence[str], *,
+                 metric: str = "ade", queries: Sequence[str] | None = None, n_boot: int = 10_000,
+                 seed: int = 0) -> list[PairedComparison]:
+    """Compare each candidate method with ``baseline`` on shared scored queries, Holm-corrected.
+
+    Args:
+        queries: restrict to these query ids (e.g. the triggered subset).
+    """
+    wide = _wide(per_query, metric)
+    for m in (baseline, *candidates):
+        if m not in wide.columns:
+            raise DataFormatError(f"method {m!r} not in the scores; have {list(wide.columns)}.")
+    if queries is not None:
+        wide = wide.loc[wide.index.intersection(list(queries))]
+    results = [paired_compare(wide[baseline].to_numpy(), wide[c].to_numpy(), baseline_name=baseline,
+                              candidate_name=c, metric=metric, n_boot=n_boot, seed=seed)
+               for c in candidates]
+    adj = holm([r.p_one_sided for r in results])
+    return [PairedComparison(**{**r.__dict__, "p_holm": float(a)}) for r, a in
+            zip(results, adj, strict=True)]
+
+
+def _wide(per_query: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """query_id x method table of ``metric`` over scored rows (NaN where not scored)."""
+    df = per_query[per_query["scored"].astype(bool)]
+    return df.pivot_table(index="query_id", columns="method", values=metric, aggfunc="first")
+
+
+def error_quintiles(per_query: pd.DataFrame, *, error: str = "ade", dispersion: str = "u_max",
+                    q: int = 5, by: str | None = "dataset") -> pd.DataFrame:
+    """Assign each scored row with finite error and dispersion to an error quantile group.
+
+    Groups are computed within each ``by`` group (the paper bins per flight). Returns the
+    rows with an added integer column ``error_group`` (1 = lowest errors .. q) and
+    ``error_group_label`` ("Q1".."Qq").
+    """
+    for c in (error, dispersion):
+        if c not in per_query.columns:
+            raise DataFormatError(f"per_query has no column {c!r}.")
+    df = per_query[per_query["scored"].astype(bool)].copy()
+    df = df[np.isfinite(df[error].astype(float)) & np.isfinite(df[dispersion].astype(float))]
+    if len(df) < q:
+        raise DataFormatError(f"error quintiles need >= {q} rows with finite {error} and {dispersion}, "
+                              f"got {len(df)}.")
+    groups = [df] if by is None else [g for _, g in df.groupby(by, sort=True)]
+    parts = []
+    for g in groups:
+        ranks = g[error].rank(method="first")
+        g = g.assign(error_group=pd.qcut(ranks, q, labels=False) + 1)
+        parts.append(g)
+    out = pd.concat(parts)
+    out["error_group_label"] = "Q" + out["error_group"].astype(int).astype(str)
+    return out
+
+
+def group_spearman(per_query: pd.DataFrame, x: str, y: str, by: str = "dataset") -> dict[str, SpearmanResult]:
+    """Spearman of ``x`` vs ``y`` per group of ``by`` over scored rows."""
+    df = per_query[per_query["scored"].astype(bool)]
+    return {str(k): spearman(g[x], g[y]) for k, g in df.groupby(by, sort=True)}
+
+
+def threshold_sweep(per_query: pd.DataFrame, nominal: str, reconsidered: str,
+                    taus: Sequence[float], *, metric: str = "ade",
+                    u_column: str = "u_max") -> pd.DataFrame:
+    """Evaluate Eq. selective_replanning offline for each tau.
+
+    For every query, the final path is the ``reconsidered`` method's when the nominal
+    prediction's ``u_max > tau`` and the ``nominal`` method's otherwise. A triggered
+    query without a scored reconsidered prediction counts as invalid (never silently
+    falls back to the nominal path).
+
+    Returns:
+        one row per tau: tau, n, valid_pct, mean, median, p90, p95, reconsider_pct,
+        n_triggered, n_triggered_unscored.
+    """
+    nom = per_query[per_query["method"] == nominal].set_index("query_id")
+    if nom.empty:
+        raise DataFormatError(f"nominal method {nominal!r} not in the scores.")
+    rec = per_query[per_query["method"] == reconsidered].set_index("query_id")
+    if rec.empty:
+        raise DataFormatError(f"reconsidered method {reconsidered!r} not in the scores.")
+    u = nom[u_column].astype(float).to_numpy()
+    nom_err = np.where(nom["scored"].astype(bool), nom[metric].astype(float), np.nan)
+    rec_aligned = rec.reindex(nom.index)
+    rec_err = np.where(rec_aligned["scored"].fillna(False).astype(bool),
+                       rec_aligned[metric].astype(float), np.nan)
+    nom_valid = nom["valid"].astype(bool).to_numpy()
+    rec_valid = rec_aligned["valid"].fillna(False).astype(bool).to_numpy()
+    rows = []
+    for tau in taus:
+        trig = np.isfinite(u) & (u > tau)
+        err = np.where(trig, rec_err, nom_err)
+        d = describe(err)
+        valid = np.where(trig, rec_valid, nom_valid)
+        rows.append({"tau": float(tau), "n": len(err), "valid_pct": 100.0 * float(valid.mean()),
+                     "mean": d["mean"], "median": d["median"], "p90": d["p90"], "p95": d["p95"],
+                     "reconsider_pct": 100.0 * float(trig.mean()), "n_triggered": int(trig.sum()),
+                     "n_triggered_unscored": int((trig & ~np.isfinite(rec_err)).sum())})
+    return pd.DataFrame(rows)
+
+
+def method_values(per_query: pd.DataFrame, metric: str, methods: Mapping[str, str] | Sequence[str]
+                  ) -> dict[str, NDArray[np.float64]]:
+    """Scored values of ``metric`` per method (for plots)."""
+    names = list(methods)
+    df = per_query[per_query["scored"].astype(bool)]
+    return {m: df.loc[df["method"] == m, metric].to_numpy(dtype=float) for m in names}

@@ -1,0 +1,113 @@
+"""`udav tables`: build the paper's named tables from score folders (per_query.csv + manifest)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from eval import tables as T
+from eval.scoring import load_scores
+from eval.stats import threshold_sweep
+from scenes.errors import ConfigError
+
+NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired")
+
+
+def _pairs(items: list[str] | None, flag: str, cast: type = str) -> dict[str, object]:
+    out: dict[str, object] = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"{flag} {item!r} must be NAME=VALUE.", key=flag)
+        try:
+            out[name] = cast(value)
+        except ValueError:
+            raise ConfigError(f"{flag} {item!r}: {value!r} is not a {cast.__name__}.", key=flag) from None
+    return out
+
+
+def _floats(text: str | None, flag: str) -> list[float]:
+    if not text:
+        return []
+    try:
+        return [float(t) for t in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"{flag} {text!r} must be comma-separated numbers.", key=flag) from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tables", help="build named tables (CSV, Markdown, LaTeX, JSON) from score folders",
+                       description="Methods are the predictions' 'method' names; --method NAME=LABEL "
+                       "(repeatable, in row order) maps them to display rows.")
+    p.add_argument("--scores", nargs="+", required=True, type=Path, metavar="DIR",
+                   help="score folders written by `udav score`")
+    p.add_argument("--table", required=True, choices=NAMES)
+    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--method", action="append", metavar="NAME=LABEL",
+                   help="method row (planner, finetuning, physical; variants for crop/paired)")
+    p.add_argument("--k", action="append", metavar="NAME=K", help="latency table: samples per call")
+    p.add_argument("--highlight-k", type=int, default=None, help="latency table: K printed bold")
+    p.add_argument("--tau", action="append", metavar="NAME=TAU", help="planner table: tau of a UDAV method")
+    p.add_argument("--sweep-nominal", default=None, help="planner table: nominal (K-medoid) method for the sweep")
+    p.add_argument("--sweep-reconsidered", default=None, help="planner table: reconsidered method for the sweep")
+    p.add_argument("--sweep-taus", default=None, help="planner table: comma-separated taus")
+    p.add_argument("--extra", default="", help="comma-separated traversability columns (planner, physical)")
+    p.add_argument("--pathguide", type=int, default=None, help="physical table: PathGuide index to keep")
+    p.add_argument("--baseline", default=None, help="crop/paired: the baseline method")
+    p.add_argument("--baseline-label", default=None)
+    p.add_argument("--nominal", default=None, help="crop/paired: method whose u_max defines the triggered subset")
+    p.add_argument("--trigger-tau", type=float, default=None, help="crop/paired: u_max threshold of the subset")
+    p.add_argument("--n-boot", type=int, default=10_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--name", default=None, help="output file stem (default: the table's name)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    df, manifests = load_scores(args.scores)
+    ctx = T.context_from_manifests(manifests)
+    methods = {k: str(v) for k, v in _pairs(args.method, "--method").items()}
+    extra = [e for e in args.extra.split(",") if e]
+    need_methods = args.table in ("finetuning", "planner", "physical", "crop", "paired")
+    if need_methods and not methods:
+        raise ConfigError(f"table {args.table!r} needs --method NAME=LABEL rows.", key="--method")
+    if args.table == "summary":
+        table = T.summary_table(df, ctx, methods=methods or None)
+    elif args.table == "finetuning":
+        table = T.finetuning_table(df, methods, ctx)
+    elif args.table == "latency":
+        ks = {k: int(v) for k, v in _pairs(args.k, "--k", int).items()}  # type: ignore[call-overload]
+        if not ks:
+            raise ConfigError("the latency table needs --k NAME=K rows.", key="--k")
+        table = T.latency_table(df, ks, ctx, highlight_k=args.highlight_k)
+    elif args.table == "planner":
+        sweep = None
+        if args.sweep_nominal or args.sweep_reconsidered:
+            if not (args.sweep_nominal and args.sweep_reconsidered and args.sweep_taus):
+                raise ConfigError("a sweep needs --sweep-nominal, --sweep-reconsidered and --sweep-taus.",
+                                  key="--sweep-taus")
+            sweep = threshold_sweep(df, args.sweep_nominal, args.sweep_reconsidered,
+                                    _floats(args.sweep_taus, "--sweep-taus"))
+        taus = {k: float(v) for k, v in _pairs(args.tau, "--tau", float).items()}  # type: ignore[arg-type]
+        table = T.planner_table(df, methods, ctx, taus=taus, sweep=sweep, extra=extra)
+    elif args.table == "physical":
+        table = T.physical_table(df, methods, ctx, pathguide=args.pathguide, extra=extra)
+    else:
+        if not args.baseline:
+            raise ConfigError(f"table {args.table!r} needs --baseline METHOD.", key="--baseline")
+        if args.table == "crop":
+            table = T.crop_ablation_table(df, args.baseline, methods, ctx, nominal=args.nominal,
+                                          tau=args.trigger_tau,
+                                          baseline_label=args.baseline_label or "No additional crop",
+                                          n_boot=args.n_boot, seed=args.seed)
+        else:
+            queries = None
+            if args.nominal is not None and args.trigger_tau is not None:
+                queries = T.triggered_queries(df, args.nominal, args.trigger_tau)
+            table = T.paired_subset_table(df, args.baseline, methods, ctx, queries=queries,
+                                          baseline_label=args.baseline_label, n_boot=args.n_boot,
+                                          seed=args.seed)
+    paths = table.write(args.out, args.name)
+    print(table.to_markdown())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
