@@ -1,0 +1,56 @@
+"""`udav plan vlm`: Qwen2.5-VL waypoints with stochastic consensus and UDAV -> predictions JSONL.
+
+    udav plan vlm --config vlm.yaml --queries runs/sample_flight --out runs/vlm.jsonl
+    udav plan vlm --config vlm.yaml --queries F --out P.jsonl --mode medoid --k 10
+    udav plan vlm --config vlm.yaml --queries F --out P.jsonl --mode udav --taus 0.3 0.5 0.6 0.8
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "vlm", help="VLM planner: deterministic, K-sample medoid or UDAV (threshold sweep in one pass)",
+        description="Plan every query with Qwen2.5-VL through transformers or an OpenAI-compatible "
+        "server (vLLM). Modes: deterministic (one greedy answer, method <name>_det), medoid (K "
+        "samples, <name>_medoid_k<K>), udav (medoid + uncertainty-triggered reconsideration, "
+        "udav_tau<tau> for every --taus value, one pass). Answers are cached (<out>.cache.jsonl "
+        "by default): a killed run resumes, a rerun makes no model calls.")
+    p.add_argument("--config", type=Path, default=None, metavar="CFG.yaml",
+                   help="backend / sampler / udav settings (see vlm/plan.py); default: local "
+                   "transformers Qwen/Qwen2.5-VL-7B-Instruct")
+    p.add_argument("--queries", required=True, type=Path, metavar="Q",
+                   help="a flight folder, or a queries JSONL (query_id, image, start, target)")
+    p.add_argument("--out", required=True, type=Path, metavar="P.jsonl", help="predictions file")
+    p.add_argument("--mode", choices=("deterministic", "medoid", "udav"), default="udav")
+    p.add_argument("--k", type=int, default=None, help="stochastic samples K (config default 5)")
+    p.add_argument("--taus", type=float, nargs="+", default=None, metavar="TAU",
+                   help="UDAV thresholds (config default 0.6)")
+    p.add_argument("--splits", type=Path, default=None, metavar="SPLITS.json",
+                   help="frame id -> train/val/test mapping (e.g. from block_split)")
+    p.add_argument("--split", default=None, help="plan only queries of this split")
+    p.add_argument("--frames", nargs="+", default=None, metavar="ID", help="only these frames")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from scenes.io import read_json
+    from vlm.plan import load_plan_config, load_queries, plan_vlm
+
+    cfg = load_plan_config(args.config)
+    splits = read_json(args.splits, "splits file") if args.splits else None
+    queries = load_queries(args.queries, splits=splits, only_split=args.split, frames=args.frames)
+    summary = plan_vlm(cfg, queries, args.out, mode=args.mode, k=args.k,
+                       taus=tuple(args.taus) if args.taus else None, progress=not args.no_progress)
+    parts = []
+    for method, counts in summary.status_counts.items():
+        c = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        rec = summary.reconsidered.get(method)
+        parts.append(f"{method} [{c}{f', reconsidered {rec}' if rec else ''}]")
+    print(f"vlm ({args.mode}): {summary.n_queries - summary.n_skipped} planned, {summary.n_skipped} up "
+          f"to date; {'; '.join(parts) or 'nothing to do'}; wrote {args.out}")
+    return 0

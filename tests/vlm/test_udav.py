@@ -1,0 +1,235 @@
+"""The UDAV controller over a scripted sampler: decisions, fallbacks, sweeps, resume."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from scenes.errors import ConfigError
+from scenes.records import read_predictions
+from scenes.sampling import TrajectorySampler
+from tests.vlm.fakes import FakeSampler, line, make_query
+from vlm.consensus import CHI2_2_095
+from vlm.runner import plan_queries, records_for
+from vlm.udav import UdavConfig, final_for_tau, run_udav_batch, udav_query
+
+
+def test_fake_is_a_trajectory_sampler():
+    assert isinstance(FakeSampler(), TrajectorySampler)
+
+
+def test_identical_samples_are_never_reconsidered():
+    q = make_query()
+    s = FakeSampler(sigma={q.query_id: 0.0})
+    out = udav_query(s, q, UdavConfig(taus=(0.0,)))
+    assert out.initial.u_max == 0.0
+    assert s.reconsider_calls == []
+    choice = final_for_tau(out, 0.0)
+    assert choice.stage == "initial" and not choice.triggered
+    np.testing.assert_allclose(choice.xy, line(q))
+
+
+def test_noisy_query_is_reconsidered_and_final_is_the_ref_medoid():
+    q = make_query()  # ||t - s|| = 100
+    sigma = 10.0      # u ~ sqrt(5.99 * 100) / 100 ~ 0.24
+    s = FakeSampler(sigma={q.query_id: sigma}, sigma_ref={q.query_id: 0.0}, offset_ref=(0.0, 3.0))
+    cfg = UdavConfig(k=5, k_ref=5, taus=(0.05,))
+    out = udav_query(s, q, cfg)
+    assert out.initial.u_max > 0.05
+    assert len(s.reconsider_calls) == 1
+    region = s.reconsider_calls[0][1]
+    assert 1 <= region.first <= region.peak <= region.last <= 14
+    assert out.initial.u[region.peak] == pytest.approx(out.initial.u_max)
+    choice = final_for_tau(out, 0.05)
+    assert choice.stage == "reconsidered" and choice.decision == "shift"
+    expect = line(q) + [0.0, 3.0]
+    expect[0], expect[-1] = q.start_xy, q.target_xy
+    np.testing.assert_allclose(choice.xy, expect)
+    # the medoid at a tau above u_max is the initial one
+    assert final_for_tau(out, 10.0).stage == "initial"
+
+
+def test_u_max_matches_the_equation_on_a_known_set():
+    q = make_query()
+    s = FakeSampler(sigma={q.query_id: 4.0})
+    out = udav_query(s, q, UdavConfig(k=5, taus=(100.0,)))
+    samples = out.initial.samples
+    cov = np.cov(samples[:, 7, :].T, ddof=1)
+    u7 = math.sqrt(CHI2_2_095 * np.linalg.eigvalsh(cov)[-1]) / 100.0
+    assert out.initial.u[7] == pytest.approx(u7)
+
+
+def test_threshold_sweep_costs_one_pass():
+    qs = [make_query(i) for i in range(6)]
+    sig = {q.query_id: float(i) * 3.0 for i, q in enumerate(qs)}  # 0, 3, ..., 15 px
+    s = FakeSampler(sigma=sig, sigma_ref={q.query_id: 1.0 for q in qs})
+    taus = (0.05, 0.1, 0.2, 0.4)
+    outs = run_udav_batch(s, qs, UdavConfig(taus=taus))
+    assert len(s.sample_calls) == 6
+    above = [o for o in outs if o.initial.u_max > min(taus)]
+    assert len(s.reconsider_calls) == len(above) > 0
+    for tau in taus:
+        for o in outs:
+            c = final_for_tau(o, tau)
+            assert c.triggered == (o.initial.u_max > tau)
+    # the same tau alone gives the same result as inside the sweep
+    s2 = FakeSampler(sigma=sig, sigma_ref={q.query_id: 1.0 for q in qs})
+    alone = run_udav_batch(s2, qs, UdavConfig(taus=(0.05,)))
+    for a, b in zip(alone, outs, strict=True):
+        ca, cb = final_for_tau(a, 0.05), final_for_tau(b, 0.05)
+        np.testing.assert_array_equal(ca.xy, cb.xy)
+
+
+def test_fewer_than_two_valid_is_maximally_uncertain():
+    q = make_query()
+    s = FakeSampler(sigma={q.query_id: 5.0}, n_invalid={q.query_id: 4})
+    cfg = UdavConfig(k=5, taus=(1000.0,))
+    out = udav_query(s, q, cfg)
+    assert out.initial.u_max == math.inf and out.initial.u is None
+    assert "fewer_than_2_valid" in out.initial.notes
+    assert len(s.reconsider_calls) == 1
+    region = s.reconsider_calls[0][1]
+    assert (region.first, region.last) == (1, 14) and region.u_peak == math.inf
+    recs = records_for("udav", FakeSampler(sigma={q.query_id: 5.0}, n_invalid={q.query_id: 4}), cfg, [q])[0]
+    medoid, udav = recs
+    assert medoid.ok and medoid.u_max == math.inf
+    assert udav.ok and udav.extra["stage"] == "reconsidered" and udav.extra["reconsidered"]
+
+
+def test_all_reconsidered_invalid_falls_back_to_the_initial_medoid():
+    q = make_query()
+    s = FakeSampler(sigma={q.query_id: 10.0}, n_invalid_ref={q.query_id: 5})
+    cfg = UdavConfig(taus=(0.01,))
+    (medoid, udav), = records_for("udav", s, cfg, [q])
+    assert udav.ok and udav.extra["stage"] == "fallback_initial"
+    assert udav.extra["fallback"] == "all_reconsidered_invalid"
+    np.testing.assert_array_equal(udav.waypoints, medoid.waypoints)
+    assert udav.extra["reconsideration"]["sample_reasons"] == ["wrong_count"] * 5
+
+
+def test_no_valid_samples_anywhere_is_invalid_with_reasons():
+    q = make_query()
+    s = FakeSampler(n_invalid={q.query_id: 5}, n_invalid_ref={q.query_id: 5})
+    (medoid, udav), = records_for("udav", s, UdavConfig(taus=(0.6,)), [q])
+    assert not medoid.ok and medoid.reason.startswith("no_valid_samples")
+    assert not udav.ok and "wrong_count x5" in udav.reason and udav.waypoints is None
+
+
+def test_invalid_initial_but_valid_reconsideration_is_used():
+    q = make_query()
+    s = FakeSampler(n_invalid={q.query_id: 5}, sigma_ref={q.query_id: 2.0})
+    (medoid, udav), = records_for("udav", s, UdavConfig(taus=(0.6,)), [q])
+    assert not medoid.ok
+    assert udav.ok and udav.extra["stage"] == "reconsidered"
+
+
+def test_record_keeps_everything_and_round_trips(tmp_path):
+    q = make_query()
+    s = FakeSampler(sigma={q.query_id: 10.0}, sigma_ref={q.query_id: 1.0})
+    cfg = UdavConfig(taus=(0.05, 5.0))
+    recs = records_for("udav", s, cfg, [q])[0]
+    assert [r.method for r in recs] == ["fake_medoid_k5", "udav_tau0.05", "udav_tau5.00"]
+    low, high = recs[1], recs[2]
+    assert len(low.samples) == 5 and low.u_max == recs[0].u_max
+    assert low.extra["region"]["first"] <= low.extra["region"]["peak"]
+    assert len(low.extra["reconsideration"]["samples"]) == 5
+    assert low.latency_s == pytest.approx(1.0) and high.latency_s == pytest.approx(0.5)
+    assert low.extra["tokens"]["completion"] == 200 and high.extra["tokens"]["completion"] == 100
+    assert high.extra["region"] is None and high.extra["stage"] == "initial"
+    from scenes.records import write_predictions
+
+    write_predictions(tmp_path / "p.jsonl", recs)
+    back = read_predictions(tmp_path / "p.jsonl")
+    assert [r.method for r in back] == [r.method for r in recs]
+    np.testing.assert_allclose(back[1].waypoints, low.waypoints)
+    assert back[1].extra["u"] == pytest.approx(low.extra["u"])
+
+
+def test_deterministic_mode_needs_greedy():
+    q = make_query()
+    (rec,), = records_for("deterministic", FakeSampler(), UdavConfig(), [q])
+    assert rec.method == "fake_det" and rec.ok
+
+    class NoGreedy:
+        name = "ng"
+
+        def sample(self, query, k, seed): ...
+
+        def reconsider(self, query, k, seed, region, previous): ...
+
+    with pytest.raises(ConfigError):
+        records_for("deterministic", NoGreedy(), UdavConfig(), [q])  # type: ignore[arg-type]
+
+
+def test_killed_run_resumes_without_repeating_finished_queries(tmp_path):
+    qs = [make_query(i) for i in range(5)]
+    sig = {q.query_id: 10.0 for q in qs}
+    cfg = UdavConfig(taus=(0.01,), batch_size=1)
+    out = tmp_path / "pred.jsonl"
+    first = FakeSampler(sigma=sig, sigma_ref=sig, fail_after=5)  # dies in the 3rd query
+    with pytest.raises(KeyboardInterrupt):
+        plan_queries(first, qs, out, mode="udav", cfg=cfg, progress=False)
+    done = {r.query_id for r in read_predictions(out)}
+    assert done == {qs[0].query_id, qs[1].query_id}
+    second = FakeSampler(sigma=sig, sigma_ref=sig)
+    summary = plan_queries(second, qs, out, mode="udav", cfg=cfg, progress=False)
+    assert second.sample_calls == [q.query_id for q in qs[2:]]
+    assert summary.n_skipped == 2 and summary.n_records == 6
+    recs = read_predictions(out)
+    assert len(recs) == 10  # 5 queries x (medoid + 1 tau), no duplicates
+    third = FakeSampler(sigma=sig, sigma_ref=sig)
+    plan_queries(third, qs, out, mode="udav", cfg=cfg, progress=False)
+    assert third.sample_calls == [] and third.reconsider_calls == []
+
+
+def test_truncated_last_line_is_dropped_on_resume(tmp_path):
+    qs = [make_query(i) for i in range(2)]
+    out = tmp_path / "pred.jsonl"
+    cfg = UdavConfig(taus=(0.6,))
+    plan_queries(FakeSampler(), qs[:1], out, mode="medoid", cfg=cfg, progress=False)
+    with out.open("a") as fh:
+        fh.write('{"query_id": "F/frame001/1", "meth')
+    plan_queries(FakeSampler(), qs, out, mode="medoid", cfg=cfg, progress=False)
+    assert [r.query_id for r in read_predictions(out)] == [q.query_id for q in qs]
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        UdavConfig(k=0)
+    with pytest.raises(ConfigError):
+        UdavConfig(taus=())
+    with pytest.raises(ConfigError):
+        plan_queries(FakeSampler(), [], "x.jsonl", mode="fast")  # type: ignore[arg-type]
+
+
+def test_changed_configuration_is_not_mixed_into_an_existing_file(tmp_path):
+    qs = [make_query(i) for i in range(2)]
+    out = tmp_path / "pred.jsonl"
+    plan_queries(FakeSampler(), qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,)), progress=False)
+    # a different seed changes every result: refuse before calling the sampler
+    again = FakeSampler()
+    with pytest.raises(ConfigError, match="another configuration"):
+        plan_queries(again, qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,), seed=1), progress=False)
+    assert again.sample_calls == []
+    # a new tau added to the sweep keeps the old records and adds the new method only
+    plan_queries(FakeSampler(), qs, out, mode="udav", cfg=UdavConfig(taus=(0.6, 0.8)), progress=False)
+    methods = sorted({r.method for r in read_predictions(out)})
+    assert methods == ["fake_medoid_k5", "udav_tau0.60", "udav_tau0.80"]
+
+
+def test_k10_consensus_baseline_and_sweep_records_feed_tune():
+    from vlm.tune import choose_tau, sweep_from_records
+
+    qs = [make_query(i) for i in range(4)]
+    sig = {q.query_id: 2.0 + 4 * i for i, q in enumerate(qs)}
+    (k10,), = records_for("medoid", FakeSampler(sigma=sig), UdavConfig(k=10), qs[:1])
+    assert k10.method == "fake_medoid_k10" and len(k10.samples) == 10
+    recs = [r for rs in records_for("udav", FakeSampler(sigma=sig, sigma_ref=sig),
+                                    UdavConfig(taus=(0.05, 0.5)), qs) for r in rs]
+    sweep = sweep_from_records(recs)
+    assert sorted(sweep) == [0.05, 0.5] and set(sweep[0.5]) == {q.query_id for q in qs}
+    refs = {q.query_id: line(q) for q in qs}
+    choice = choose_tau(sweep, refs, [q.query_id for q in qs[:2]], [q.query_id for q in qs[2:]])
+    assert choice.tau in (0.05, 0.5) and choice.n_test == 2

@@ -1,0 +1,109 @@
+"""Model backends: local transformers and OpenAI-compatible HTTP (vLLM ``serve``).
+
+Both take :class:`GenerationRequest` objects (Qwen chat messages whose image entries
+reference the request's already-resized images by index) and return the raw answer
+texts; parsing and coordinates are the sampler's job (:mod:`vlm.sampler`). A backend
+that cannot answer at all raises :class:`scenes.errors.BackendError`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from scenes.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SamplingParams:
+    """Decoding parameters of one call.
+
+    ``greedy`` selects deterministic decoding (one answer, temperature ignored).
+    ``top_k`` 0 disables top-k: it must be sent explicitly because Qwen2.5-VL's
+    shipped generation config sets a tiny top_k/top_p that would make samples identical.
+    The paper does not state its sampling temperature; 0.7 / top_p 0.9 is our default.
+    """
+
+    n: int = 1
+    temperature: float = 0.7
+    top_p: float = 0.9
+    top_k: int = 0
+    max_tokens: int = 512
+    seed: int | None = None
+    greedy: bool = False
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ConfigError(f"n must be >= 1, got {self.n}.", key="n")
+        if self.greedy and self.n != 1:
+            raise ConfigError("greedy decoding returns one answer; use n = 1.", key="n")
+        if not self.greedy and not (self.temperature > 0 and 0 < self.top_p <= 1):
+            raise ConfigError(f"sampling needs temperature > 0 and 0 < top_p <= 1, got "
+                              f"{self.temperature}, {self.top_p}.", key="temperature")
+
+    def cache_fields(self) -> dict[str, Any]:
+        """The fields that change the answer (seed is keyed separately)."""
+        if self.greedy:
+            return {"greedy": True, "max_tokens": self.max_tokens}
+        return {"n": self.n, "temperature": self.temperature, "top_p": self.top_p,
+                "top_k": self.top_k, "max_tokens": self.max_tokens}
+
+
+@dataclass(frozen=True)
+class GenerationRequest:
+    """One call: messages, the images they reference, decoding parameters.
+
+    Attributes:
+        messages: from :func:`vlm.prompts.build_messages` (image entries by index).
+        images: (h, w, 3) uint8 RGB arrays, already resized to what the model sees.
+        params: decoding parameters.
+        response_schema: JSON schema for guided decoding (HTTP backends that support it).
+    """
+
+    messages: list[dict[str, Any]]
+    images: tuple[NDArray[np.uint8], ...]
+    params: SamplingParams
+    response_schema: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class GenerationResult:
+    """Raw texts of one call, its wall time and token counts (prompt, completion)."""
+
+    texts: tuple[str, ...]
+    latency_s: float
+    tokens: dict[str, int] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What the sampler needs from a model backend."""
+
+    model_id: str
+    adapter_hash: str | None
+    image_factor: int | None
+
+    def generate(self, requests: Sequence[GenerationRequest]) -> list[GenerationResult]:
+        """Answer every request (results in request order)."""
+        ...
+
+
+BackendKind = Literal["transformers", "openai"]
+
+
+def make_backend(kind: str, config: Any) -> Backend:
+    """Build a backend from its config (imports heavy dependencies lazily)."""
+    if kind == "transformers":
+        from vlm.backends.transformers_backend import TransformersBackend
+
+        return TransformersBackend(config)
+    if kind == "openai":
+        from vlm.backends.openai_backend import OpenAIBackend
+
+        return OpenAIBackend(config)
+    raise ConfigError(f"backend {kind!r} is not one of ['transformers', 'openai'].", key="backend")

@@ -1,0 +1,213 @@
+"""OpenAI-compatible chat completions (vLLM ``serve``) with bounded async concurrency.
+
+One request per call: images as base64 PNG data URLs, ``n = K`` answers, temperature,
+top_p, top_k, seed, max_tokens, and optionally a ``response_format`` JSON schema
+(vLLM guided decoding). Requests spread over several base URLs (round robin), at most
+``max_concurrency`` in flight per URL (``asyncio.Semaphore``); 429, 5xx, timeouts and
+connection errors are retried with exponential backoff, moving to the next URL.
+The API key is read from the environment variable named in the config; it is sent
+only as the ``Authorization`` header and appears in no message, log or record.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import itertools
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from scenes.errors import BackendError, ConfigError
+from vlm.backends import GenerationRequest, GenerationResult
+
+_RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+
+
+@dataclass(frozen=True)
+class OpenAIConfig:
+    """Endpoints and transport settings of an OpenAI-compatible server."""
+
+    model: str = field(default="Qwen/Qwen2.5-VL-7B-Instruct",
+                       metadata={"help": "model name the server serves (vLLM --served-model-name)"})
+    base_urls: tuple[str, ...] = field(default=("http://127.0.0.1:8000/v1",),
+                                       metadata={"help": "one or more .../v1 base URLs"})
+    api_key_env: str | None = field(default=None, metadata={"help": "env var holding the API key"})
+    adapter_hash: str | None = field(default=None, metadata={"help": "identifies a served LoRA "
+                                                             "(part of cache keys)"})
+    max_concurrency: int = field(default=4, metadata={"help": "requests in flight per base URL"})
+    timeout_s: float = field(default=120.0, metadata={"help": "per-request timeout"})
+    max_retries: int = field(default=4, metadata={"help": "retries after the first try"})
+    backoff_s: float = field(default=1.0, metadata={"help": "first backoff; doubles each retry"})
+    backoff_max_s: float = field(default=30.0)
+    response_format: bool = field(default=False, metadata={"help": "send the JSON answer schema"})
+    image_factor: int = field(default=28, metadata={"help": "patch x merge of the served model"})
+
+    def __post_init__(self) -> None:
+        if not self.base_urls:
+            raise ConfigError("give at least one base URL.", key="openai.base_urls")
+        if self.max_concurrency < 1 or self.max_retries < 0 or self.timeout_s <= 0:
+            raise ConfigError("max_concurrency >= 1, max_retries >= 0 and timeout_s > 0 required.",
+                              key="openai")
+
+
+def png_data_url(rgb: NDArray[np.uint8]) -> str:
+    """A (h, w, 3) uint8 RGB image as a lossless base64 PNG data URL."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - cv2 encodes any uint8 RGB
+        raise BackendError("cannot PNG-encode an image for the HTTP request")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
+
+
+def openai_messages(req: GenerationRequest) -> list[dict[str, Any]]:
+    """Replace the image-index entries with ``image_url`` data URLs (OpenAI vision format)."""
+    urls = [png_data_url(im) for im in req.images]
+    out = []
+    for m in req.messages:
+        content = []
+        for c in m["content"]:
+            if c.get("type") == "image":
+                content.append({"type": "image_url", "image_url": {"url": urls[int(c["image_index"])]}})
+            else:
+                content.append(c)
+        out.append({"role": m["role"], "content": content})
+    return out
+
+
+def build_payload(model: str, req: GenerationRequest, response_format: bool) -> dict[str, Any]:
+    """The chat-completions JSON body for one request."""
+    p = req.params
+    body: dict[str, Any] = {"model": model, "messages": openai_messages(req), "max_tokens": p.max_tokens}
+    if p.greedy:
+        body.update(n=1, temperature=0.0, top_p=1.0)
+    else:
+        body.update(n=p.n, temperature=p.temperature, top_p=p.top_p,
+                    top_k=p.top_k if p.top_k > 0 else -1)
+    if p.seed is not None:
+        body["seed"] = int(p.seed)
+    if response_format and req.response_schema is not None:
+        body["response_format"] = {"type": "json_schema",
+                                   "json_schema": {"name": "waypoints", "schema": req.response_schema,
+                                                   "strict": True}}
+    return body
+
+
+class OpenAIBackend:
+    """Chat completions against one or more OpenAI-compatible servers."""
+
+    def __init__(self, config: OpenAIConfig) -> None:
+        self.config = config
+        self.model_id = f"openai:{config.model}"
+        self.adapter_hash = config.adapter_hash
+        self.image_factor: int | None = config.image_factor
+        self._api_key: str | None = None
+        if config.api_key_env:
+            key = os.environ.get(config.api_key_env)
+            if not key:
+                raise ConfigError(f"environment variable {config.api_key_env!r} is not set.",
+                                  key="openai.api_key_env", fix=f"export {config.api_key_env}=...")
+            self._api_key = key
+        self.calls = 0  # HTTP requests sent (including retries)
+
+    def __repr__(self) -> str:  # never show the key
+        return f"OpenAIBackend(model={self.config.model!r}, base_urls={list(self.config.base_urls)})"
+
+    def _headers(self) -> dict[str, str]:
+        h = {"Content-Type": "application/json"}
+        if self._api_key:
+            h["Authorization"] = f"Bearer {self._api_key}"
+        return h
+
+    def generate(self, requests: Sequence[GenerationRequest]) -> list[GenerationResult]:
+        """Answer all requests concurrently (bounded); results in request order."""
+        if not requests:
+            return []
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:
+            return asyncio.run(self.agenerate(requests))
+        raise BackendError("OpenAIBackend.generate was called inside a running event loop; "
+                           "await agenerate() instead.")
+
+    async def agenerate(self, requests: Sequence[GenerationRequest]) -> list[GenerationResult]:
+        import httpx
+
+        cfg = self.config
+        sems = {u: asyncio.Semaphore(cfg.max_concurrency) for u in cfg.base_urls}
+        order = itertools.cycle(range(len(cfg.base_urls)))
+        timeout = httpx.Timeout(cfg.timeout_s)
+        limits = httpx.Limits(max_connections=cfg.max_concurrency * len(cfg.base_urls))
+        async with httpx.AsyncClient(timeout=timeout, limits=limits, trust_env=False) as client:
+            tasks = [self._one(client, sems, next(order), req) for req in requests]
+            return list(await asyncio.gather(*tasks))
+
+    async def _one(self, client: Any, sems: dict[str, asyncio.Semaphore], first_url: int,
+                   req: GenerationRequest) -> GenerationResult:
+        import httpx
+
+        cfg = self.config
+        body = build_payload(cfg.model, req, cfg.response_format)
+        urls = list(cfg.base_urls)
+        errors: list[str] = []
+        for attempt in range(cfg.max_retries + 1):
+            url = urls[(first_url + attempt) % len(urls)]
+            endpoint = url.rstrip("/") + "/chat/completions"
+            async with sems[url]:
+                t0 = time.perf_counter()
+                try:
+                    self.calls += 1
+                    resp = await client.post(endpoint, json=body, headers=self._headers())
+                except (httpx.TimeoutException, httpx.TransportError) as err:
+                    errors.append(f"{url}: {type(err).__name__}")
+                    resp = None
+                latency = time.perf_counter() - t0
+            if resp is not None:
+                if resp.status_code == 200:
+                    result = self._result(resp, latency, url, len(body.get("messages", [])))
+                    if isinstance(result, GenerationResult):
+                        return result
+                    errors.append(f"{url}: {result}")
+                elif resp.status_code in _RETRY_STATUS:
+                    errors.append(f"{url}: HTTP {resp.status_code}")
+                else:
+                    raise BackendError(f"{endpoint} refused the request: HTTP {resp.status_code} "
+                                       f"{resp.text[:300]!r}. Fix: check the model name "
+                                       f"{cfg.model!r} and the server's limits (images per prompt, "
+                                       "max_tokens).")
+            if attempt < cfg.max_retries:
+                await asyncio.sleep(self._backoff(attempt, resp))
+        raise BackendError(f"no answer after {cfg.max_retries + 1} tries ({'; '.join(errors)}). "
+                           "Fix: start the vLLM server(s), check base_urls, or raise timeout_s.")
+
+    def _backoff(self, attempt: int, resp: Any) -> float:
+        delay = min(self.config.backoff_s * (2 ** attempt), self.config.backoff_max_s)
+        if resp is not None:
+            retry_after = resp.headers.get("retry-after")
+            try:
+                if retry_after is not None:
+                    delay = min(max(delay, float(retry_after)), self.config.backoff_max_s)
+            except ValueError:
+                pass
+        return delay
+
+    def _result(self, resp: Any, latency: float, url: str, _n_msgs: int) -> GenerationResult | str:
+        """Texts of a 200 answer, or a string saying why the body is unusable (retried)."""
+        try:
+            data = resp.json()
+            choices = sorted(data["choices"], key=lambda c: int(c.get("index", 0)))
+            texts = []
+            for c in choices:
+                content = c["message"].get("content")
+                texts.append("" if content is None else str(content))
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return "malformed response body (no choices[].message.content)"
+        usage = data.get("usage") or {}
+        tokens = {"prompt": int(usage.get("prompt_tokens", 0) or 0),
+                  "completion": int(usage.get("completion_tokens", 0) or 0)}
+        return GenerationResult(tuple(texts), latency, tokens, {"backend": "openai", "url": url})

@@ -1,0 +1,1 @@
+"""Example `udav plan vlm` configurations (package data)."""

@@ -1,0 +1,144 @@
+"""Library entry point of ``udav plan vlm``: config -> backend -> sampler -> UDAV -> JSONL.
+
+The config (YAML/JSON, typed, unknown keys rejected)::
+
+    backend: openai            # or transformers
+    openai: {model: Qwen/Qwen2.5-VL-7B-Instruct, base_urls: [http://gpu1:8000/v1]}
+    transformers: {model: /models/qwen2.5-vl-7b, adapter: runs/lora_d1, load_in_4bit: false}
+    sampler: {convention: input_px, max_pixels: 602112, reconsider_crop: none}
+    udav: {k: 5, k_ref: 5, taus: [0.3, 0.5, 0.6, 0.8], seed: 0}
+    cache: runs/vlm_cache.jsonl  # default: <out>.cache.jsonl
+
+Queries come from a flight folder (``scenes.flight.read_flight``) or a JSONL file of
+``{"query_id", "image", "start": [x, y], "target": [x, y], "split" (optional)}``
+lines (image relative to the file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from scenes.config import from_dict, load_mapping
+from scenes.errors import ConfigError, DataFormatError, MissingFileError
+from scenes.frames import PlanningQuery, parse_query_id
+from scenes.io import iter_jsonl, read_json, write_json
+from vlm.backends import make_backend
+from vlm.backends.openai_backend import OpenAIConfig
+from vlm.backends.transformers_backend import TransformersConfig
+from vlm.cache import ResponseCache
+from vlm.runner import PlanSummary, plan_queries
+from vlm.sampler import SamplerConfig, VlmSampler
+from vlm.udav import Mode, UdavConfig
+
+
+@dataclass(frozen=True)
+class PlanVlmConfig:
+    """Everything ``udav plan vlm`` needs besides the queries."""
+
+    backend: Literal["transformers", "openai"] = "transformers"
+    transformers: TransformersConfig = field(default_factory=TransformersConfig)
+    openai: OpenAIConfig = field(default_factory=OpenAIConfig)
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    udav: UdavConfig = field(default_factory=UdavConfig)
+    cache: Path | None = field(default=None, metadata={"help": "response cache JSONL"})
+
+
+def load_plan_config(path: str | Path | None) -> PlanVlmConfig:
+    return PlanVlmConfig() if path is None else from_dict(PlanVlmConfig, load_mapping(path), path=path)
+
+
+def _queries_from_jsonl(path: Path) -> list[PlanningQuery]:
+    out = []
+    for line, obj in iter_jsonl(path, "queries file"):
+        try:
+            qid = str(obj["query_id"])
+            flight, frame_id, index = parse_query_id(qid)
+            image = (path.parent / str(obj["image"])).resolve()
+            q = PlanningQuery(qid, flight, frame_id, index, np.asarray(obj["start"], float),
+                              np.asarray(obj["target"], float), split=str(obj.get("split", "unassigned")),
+                              image_path=image)
+        except KeyError as err:
+            raise DataFormatError(f"missing key {err}.", path=path, line=line,
+                                  fix='each line needs "query_id", "image", "start", "target"') from None
+        except (DataFormatError, TypeError, ValueError) as err:
+            raise DataFormatError(str(err), path=path, line=line) from None
+        out.append(q)
+    return out
+
+
+def load_queries(source: str | Path, *, splits: Mapping[str, str] | None = None,
+                 only_split: str | None = None, frames: list[str] | None = None) -> list[PlanningQuery]:
+    """Queries of a flight folder or a queries JSONL, optionally filtered by split / frames."""
+    src = Path(source)
+    if src.is_dir():
+        from scenes.flight import read_flight
+
+        qs = read_flight(src).queries(splits)
+    elif src.is_file():
+        qs = _queries_from_jsonl(src)
+    else:
+        raise MissingFileError(src, "queries (flight folder or queries JSONL)")
+    if only_split is not None:
+        qs = [q for q in qs if q.split == only_split]
+    if frames:
+        keep = set(frames)
+        qs = [q for q in qs if q.frame_id in keep]
+    return qs
+
+
+def check_pixel_budgets(cfg: PlanVlmConfig) -> None:
+    """The processor must not resize what the sampler prepared (answers would change frame)."""
+    if cfg.backend != "transformers":
+        return
+    t, s = cfg.transformers, cfg.sampler
+    if s.max_pixels > t.max_pixels or s.min_pixels < t.min_pixels:
+        raise ConfigError(f"sampler pixel budget [{s.min_pixels}, {s.max_pixels}] is not inside the "
+                          f"processor's [{t.min_pixels}, {t.max_pixels}].", key="sampler.max_pixels",
+                          fix="use the same min_pixels/max_pixels in 'sampler' and 'transformers'")
+
+
+def build_sampler(cfg: PlanVlmConfig, cache_path: Path | None) -> VlmSampler:
+    check_pixel_budgets(cfg)
+    backend = make_backend(cfg.backend, cfg.transformers if cfg.backend == "transformers" else cfg.openai)
+    cache = ResponseCache(cache_path) if cache_path is not None else None
+    return VlmSampler(backend, cfg.sampler, cache)
+
+
+def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, *,
+             mode: Mode = "udav", k: int | None = None, taus: tuple[float, ...] | None = None,
+             progress: bool = True) -> PlanSummary:
+    """Run the VLM planner over ``queries`` and append records to ``out`` (resumable).
+
+    ``k`` / ``taus`` override the config. A manifest ``<out>.manifest.json`` records
+    the resolved config, model ids and versions.
+    """
+    from scenes.manifest import build_manifest
+
+    out = Path(out)
+    overrides: dict[str, Any] = {}
+    if k is not None:
+        overrides["k"] = k
+    if taus:
+        overrides["taus"] = tuple(taus)
+    if overrides:
+        cfg = dataclasses.replace(cfg, udav=dataclasses.replace(cfg.udav, **overrides))
+    cache_path = cfg.cache if cfg.cache is not None else out.with_name(out.name + ".cache.jsonl")
+    sampler = build_sampler(cfg, cache_path)
+    manifest_path = out.with_name(out.name + ".manifest.json")
+    manifest = build_manifest(cfg, seeds={"udav": cfg.udav.seed},
+                              model_ids={"vlm": sampler.backend.model_id,
+                                         "adapter": sampler.backend.adapter_hash or ""},
+                              extra={"mode": mode, "sampler_fingerprint": sampler.fingerprint,
+                                     "n_queries": len(queries)})
+    if manifest_path.is_file():
+        old = read_json(manifest_path, "run manifest")
+        if old.get("sampler_fingerprint") not in (None, sampler.fingerprint):
+            manifest["previous_sampler_fingerprint"] = old["sampler_fingerprint"]
+    write_json(manifest_path, manifest)
+    return plan_queries(sampler, queries, out, mode=mode, cfg=cfg.udav, progress=progress)

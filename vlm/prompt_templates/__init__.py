@@ -1,0 +1,1 @@
+"""Versioned prompt template files (package data): <kind>_<version>.txt."""

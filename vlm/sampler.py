@@ -1,0 +1,294 @@
+"""The VLM as a :class:`scenes.sampling.TrajectorySampler`: prompt, call, parse, map back.
+
+:class:`VlmSampler` renders Prompt 1 / Prompt 2 with every coordinate in the model's
+answer convention, prepares I1 (full frame), I2 (corridor crop) and optionally I3
+(reconsideration crop) at exactly the size the model sees (:mod:`vlm.geometry`),
+calls any :class:`vlm.backends.Backend` through the shared :class:`vlm.cache.ResponseCache`,
+parses every answer (:mod:`vlm.parser`) and maps valid ones to Image 1 pixels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from scenes.errors import BackendError, DataFormatError
+from scenes.frames import PlanningQuery
+from scenes.images import read_rgb
+from scenes.io import stable_hash
+from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
+from vlm.backends import Backend, GenerationRequest, GenerationResult, SamplingParams
+from vlm.cache import ResponseCache, cache_key
+from vlm.geometry import (
+    DEFAULT_MAX_PIXELS,
+    DEFAULT_MIN_PIXELS,
+    QWEN_FACTOR,
+    Convention,
+    CropVariant,
+    PreparedImage,
+    answer_bounds,
+    check_convention,
+    corridor_box,
+    prepare_view,
+    region_crop_box,
+    to_image1,
+    to_model,
+)
+from vlm.parser import parse_waypoints
+from vlm.prompts import (
+    PROMPT_VERSION,
+    PromptGeometry,
+    answer_schema,
+    build_messages,
+    render_initial,
+    render_refine,
+)
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """How queries become prompts and answers become trajectories."""
+
+    name: str = field(default="qwen", metadata={"help": "method name prefix (qwen_medoid_k5, ...)"})
+    convention: Convention = field(default="input_px", metadata={"help": "answer coordinates: "
+                                   "input_px | image1_px | norm1000"})
+    n: int = field(default=16, metadata={"help": "waypoints per answer"})
+    max_pixels: int = field(default=DEFAULT_MAX_PIXELS, metadata={"help": "pixel budget per image"})
+    min_pixels: int = field(default=DEFAULT_MIN_PIXELS)
+    use_corridor: bool = field(default=True, metadata={"help": "attach the corridor crop I2"})
+    corridor_margin_frac: float = field(default=0.25, metadata={"help": "I2 margin / longer side"})
+    corridor_min_px: int = field(default=112, metadata={"help": "I2 minimum side (Image 1 px)"})
+    reconsider_crop: CropVariant = field(default="none", metadata={"help": "I3: none | broad | peak"})
+    crop_margin_frac: float = 0.25
+    crop_min_px: int = 112
+    peak_scale: float = 2.0
+    show_previous: bool = field(default=True, metadata={"help": "state the previous medoid in Prompt 2"})
+    lenient: bool = field(default=False, metadata={"help": "resample wrong-count answers to n"})
+    temperature: float = 0.7
+    top_p: float = 0.9
+    top_k: int = 0
+    max_tokens: int = 512
+    prompt_version: str = PROMPT_VERSION
+    system_prompt: str | None = None
+
+    def __post_init__(self) -> None:
+        check_convention(self.convention)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The prepared images and prompt geometry of one query."""
+
+    i1: PreparedImage
+    i2: PreparedImage | None
+    geom: PromptGeometry
+
+
+class VlmSampler:
+    """TrajectorySampler over a VLM backend (transformers or OpenAI-compatible)."""
+
+    def __init__(self, backend: Backend, config: SamplerConfig | None = None,
+                 cache: ResponseCache | None = None,
+                 image_loader: Callable[[Path], NDArray[np.uint8]] = read_rgb) -> None:
+        self.backend = backend
+        self.config = config or SamplerConfig()
+        self.cache = cache
+        self.name = self.config.name
+        self._load = image_loader
+        self._scenes: OrderedDict[str, tuple[Scene, NDArray[np.uint8]]] = OrderedDict()
+        self.model_calls = 0
+
+    @property
+    def factor(self) -> int:
+        return int(self.backend.image_factor or QWEN_FACTOR)
+
+    @property
+    def fingerprint(self) -> str:
+        return stable_hash(self.backend.model_id, self.backend.adapter_hash,
+                           dataclasses.asdict(self.config))
+
+    # ------------------------------------------------------------------ scenes
+
+    def _scene(self, query: PlanningQuery) -> tuple[Scene, NDArray[np.uint8]]:
+        if query.query_id in self._scenes:
+            self._scenes.move_to_end(query.query_id)
+            return self._scenes[query.query_id]
+        if query.image_path is None:
+            raise DataFormatError(f"query {query.query_id} has no image_path.",
+                                  fix="build queries from a flight folder (frames.csv)")
+        rgb = self._load(Path(query.image_path))
+        c = self.config
+        h1, w1 = rgb.shape[:2]
+        i1 = prepare_view(rgb, c.max_pixels, factor=self.factor, min_pixels=c.min_pixels)
+        i2 = None
+        box_model: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        if c.use_corridor:
+            box = corridor_box(query.start_xy, query.target_xy, (h1, w1),
+                               margin_frac=c.corridor_margin_frac, min_side_px=c.corridor_min_px)
+            i2 = prepare_view(rgb, c.max_pixels, box, factor=self.factor, min_pixels=c.min_pixels)
+            box_model = self._box_to_model(i2.view.crop_box_image1_xyxy(), i1)
+        size = answer_bounds(i1.view, c.convention)
+        st = to_model(np.vstack([query.start_xy, query.target_xy]), i1.view, c.convention)
+        geom = PromptGeometry(size, box_model, tuple(st[0]), tuple(st[1]), c.convention, c.n)  # type: ignore[arg-type]
+        scene = Scene(i1, i2, geom)
+        self._scenes[query.query_id] = (scene, rgb)
+        while len(self._scenes) > 16:
+            self._scenes.popitem(last=False)
+        return scene, rgb
+
+    def _box_to_model(self, box: tuple[float, float, float, float], i1: PreparedImage
+                      ) -> tuple[float, float, float, float]:
+        corners = to_model(np.array([[box[0], box[1]], [box[2], box[3]]]), i1.view, self.config.convention)
+        return (float(corners[0, 0]), float(corners[0, 1]), float(corners[1, 0]), float(corners[1, 1]))
+
+    def _images(self, scene: Scene, extra: PreparedImage | None = None) -> list[PreparedImage]:
+        imgs = [scene.i1] + ([scene.i2] if scene.i2 is not None else [])
+        return imgs + ([extra] if extra is not None else [])
+
+    def _params(self, k: int, seed: int, greedy: bool = False) -> SamplingParams:
+        c = self.config
+        if greedy:
+            return SamplingParams(n=1, max_tokens=c.max_tokens, seed=seed, greedy=True)
+        return SamplingParams(n=k, temperature=c.temperature, top_p=c.top_p, top_k=c.top_k,
+                              max_tokens=c.max_tokens, seed=seed)
+
+    def _request(self, text: str, images: list[PreparedImage], params: SamplingParams,
+                 decision: bool) -> GenerationRequest:
+        msgs = build_messages(text, len(images), self.config.system_prompt)
+        return GenerationRequest(msgs, tuple(im.rgb for im in images), params,
+                                 answer_schema(self.config.n, with_decision=decision))
+
+    # ------------------------------------------------------------------ calls
+
+    def _call(self, requests: list[GenerationRequest]) -> list[tuple[GenerationResult, bool]]:
+        """Results in order, each with ``cached``; only cache misses reach the backend."""
+        keys = [cache_key(model_id=self.backend.model_id, adapter_hash=self.backend.adapter_hash,
+                          prompt=r.messages, image_hashes=[stable_hash(im) for im in r.images],
+                          sampling=r.params.cache_fields(), seed=r.params.seed) for r in requests]
+        out: list[tuple[GenerationResult, bool] | None] = [None] * len(requests)
+        misses: list[int] = []
+        for i, key in enumerate(keys):
+            hit = self.cache.get(key) if self.cache is not None else None
+            if hit is not None:
+                out[i] = (GenerationResult(hit.texts, hit.latency_s, hit.tokens, {**hit.meta, "cached": True}),
+                          True)
+            else:
+                misses.append(i)
+        if misses:
+            results = self.backend.generate([requests[i] for i in misses])
+            if len(results) != len(misses):
+                raise BackendError(f"backend returned {len(results)} results for {len(misses)} requests")
+            self.model_calls += len(misses)
+            for i, res in zip(misses, results, strict=True):
+                if self.cache is not None:
+                    self.cache.put(keys[i], list(res.texts), res.latency_s, res.tokens, res.meta)
+                out[i] = (res, False)
+        return [o for o in out if o is not None]
+
+    def _batch(self, res: GenerationResult, cached: bool, k: int, seed: int, scene: Scene,
+               stage: str, extra_meta: dict[str, Any] | None = None) -> SampleBatch:
+        c = self.config
+        w, h = answer_bounds(scene.i1.view, c.convention)
+        attempts = []
+        for j in range(k):
+            if j >= len(res.texts):
+                attempts.append(SampleAttempt("invalid", "missing_answer", None, None,
+                                              meta={"detail": f"backend returned {len(res.texts)} of {k}"}))
+                continue
+            text = res.texts[j]
+            pr = parse_waypoints(text, n=c.n, width=w, height=h, lenient=c.lenient)
+            if pr.ok and pr.xy is not None:
+                xy = to_image1(pr.xy, scene.i1.view, c.convention)
+                xy.setflags(write=False)
+                attempts.append(SampleAttempt("ok", None, xy, text, pr.decision,
+                                              {"mode": pr.mode, "n_found": pr.n_found,
+                                               "explanation": pr.explanation}))
+            else:
+                attempts.append(SampleAttempt("invalid", pr.reason, None, text, pr.decision,
+                                              {"detail": pr.detail, "n_found": pr.n_found}))
+        meta = {"stage": stage, "cached": cached, "tokens": dict(res.tokens),
+                "model_id": self.backend.model_id, "prompt_version": c.prompt_version,
+                "convention": c.convention, "view_i1": [scene.i1.view.width, scene.i1.view.height],
+                **(extra_meta or {})}
+        return SampleBatch(tuple(attempts), float(res.latency_s), int(seed), meta)
+
+    # ------------------------------------------------------------------ protocol
+
+    def sample_many(self, items: Sequence[tuple[PlanningQuery, int, int]]) -> list[SampleBatch]:
+        """Prompt 1 for several (query, k, seed) at once (concurrent on HTTP backends)."""
+        scenes, reqs = [], []
+        for q, k, seed in items:
+            scene, _ = self._scene(q)
+            scenes.append(scene)
+            text = render_initial(scene.geom, self.config.prompt_version)
+            reqs.append(self._request(text, self._images(scene), self._params(k, seed), False))
+        results = self._call(reqs)
+        return [self._batch(r, cached, k, seed, sc, "initial")
+                for (r, cached), sc, (_, k, seed) in zip(results, scenes, items, strict=True)]
+
+    def sample(self, query: PlanningQuery, k: int, seed: int) -> SampleBatch:
+        return self.sample_many([(query, k, seed)])[0]
+
+    def greedy(self, query: PlanningQuery, seed: int = 0) -> SampleBatch:
+        """One deterministic (greedy) Prompt 1 answer: the deterministic VLM baseline."""
+        scene, _ = self._scene(query)
+        text = render_initial(scene.geom, self.config.prompt_version)
+        (res, cached), = self._call([self._request(text, self._images(scene),
+                                                   self._params(1, seed, greedy=True), False)])
+        return self._batch(res, cached, 1, seed, scene, "greedy")
+
+    def reconsider_many(self, items: Sequence[tuple[PlanningQuery, int, int, UncertainRegion, SampleBatch]]
+                        ) -> list[SampleBatch]:
+        """Prompt 2 for several queries at once."""
+        c = self.config
+        scenes, reqs, metas = [], [], []
+        for q, k, seed, region, previous in items:
+            scene, rgb = self._scene(q)
+            scenes.append(scene)
+            crop3 = self._crop3(q, region, previous, rgb)
+            prev_model = None
+            med = previous.meta.get("medoid_index")
+            if c.show_previous and med is not None and previous.attempts[med].xy_px is not None:
+                prev_model = to_model(previous.attempts[med].xy_px, scene.i1.view, c.convention)
+            text = render_refine(scene.geom, first=region.first, last=region.last,
+                                 region_box_model=self._box_to_model(region.box_xyxy, scene.i1),
+                                 previous_model=prev_model,
+                                 crop3_box_model=None if crop3 is None else
+                                 self._box_to_model(crop3.view.crop_box_image1_xyxy(), scene.i1),
+                                 version=c.prompt_version)
+            reqs.append(self._request(text, self._images(scene, crop3), self._params(k, seed), True))
+            metas.append({"reconsider_crop": c.reconsider_crop,
+                          "crop3_box": None if crop3 is None else list(crop3.view.crop_box)})
+        results = self._call(reqs)
+        return [self._batch(r, cached, it[1], it[2], sc, "reconsider", m)
+                for (r, cached), sc, it, m in zip(results, scenes, items, metas, strict=True)]
+
+    def reconsider(self, query: PlanningQuery, k: int, seed: int, region: UncertainRegion,
+                   previous: SampleBatch) -> SampleBatch:
+        return self.reconsider_many([(query, k, seed, region, previous)])[0]
+
+    def _crop3(self, q: PlanningQuery, region: UncertainRegion, previous: SampleBatch,
+               rgb: NDArray[np.uint8]) -> PreparedImage | None:
+        c = self.config
+        if c.reconsider_crop == "none":
+            return None
+        peak_pts = [a.xy_px[region.peak] for a in previous.attempts
+                    if a.ok and a.xy_px is not None and len(a.xy_px) > region.peak]
+        if not peak_pts:
+            x0, y0, x1, y1 = region.box_xyxy
+            peak_pts = [np.array([(x0 + x1) / 2, (y0 + y1) / 2])]
+        box = region_crop_box(c.reconsider_crop, region_box_xyxy=region.box_xyxy,
+                              peak_samples_xy=np.vstack(peak_pts), image1_size=rgb.shape[:2],
+                              start_target_px=q.start_target_dist_px, u_peak=region.u_peak,
+                              margin_frac=c.crop_margin_frac, min_side_px=c.crop_min_px,
+                              peak_scale=c.peak_scale)
+        if box is None:
+            return None
+        return prepare_view(rgb, c.max_pixels, box, factor=self.factor, min_pixels=c.min_pixels)
