@@ -245,6 +245,9 @@ def score_batch(preds: Sequence[ArrayLike], refs: Sequence[ArrayLike], m: int = 
     m = _check_m(m)
     if len(preds) != len(refs):
         raise DataFormatError(f"{len(preds)} predictions but {len(refs)} references; pairs must align.")
+    if len(preds) == 0:  # e.g. every prediction of a method invalid: nothing to score
+        empty = np.zeros(0)
+        return BatchScores(empty, empty, empty, empty, empty, empty)
     p_all, p_len = resample_batch(preds, m)
     r_all, r_len = resample_batch(refs, m)
     parts: list[tuple[NDArray[np.float64], ...]] = []

@@ -89,10 +89,18 @@ class ScoreTable:
         if isinstance(cell, str):
             return _latex_escape(cell) if latex else cell
         if isinstance(cell, MeanStd):
+            if math.isnan(cell.mean):
+                return "--"
             a, b = fmt.format(cell.mean), ("--" if math.isnan(cell.std) else fmt.format(cell.std))
             return f"{a} \\pm {b}" if latex else f"{a} ± {b}"
         text = fmt.format(cell)
         return _latex_escape(text) if latex else text
+
+    def to_frame(self) -> pd.DataFrame:
+        """The formatted cells as strings (mean ± std joined), for HTML or quick looks;
+        bold cells are marked by :meth:`bold_mask`."""
+        rows = [[self._fmt(j, cell) for j, cell in enumerate(row)] for row in self.rows]
+        return pd.DataFrame(rows, columns=[c.header for c in self.columns])
 
     def to_markdown(self) -> str:
         head = "| " + " | ".join(c.header for c in self.columns) + " |"

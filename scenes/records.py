@@ -168,6 +168,8 @@ class PredictionRecord:
             parse_query_id(str(obj["query_id"]))
         except DataFormatError as err:
             raise DataFormatError(str(err), path=path, line=line) from None
+        if u_max is not None and abs(float(u_max)) >= 1e308:
+            u_max = math.copysign(math.inf, float(u_max))  # JSON has no inf: scenes.io writes 1e308
         return cls(str(obj["query_id"]), str(obj["method"]), status, reason, wp, samples,
                    None if u_max is None else float(u_max), obj.get("decision"),
                    obj.get("latency_s"), dict(obj.get("producer") or {}), extra)

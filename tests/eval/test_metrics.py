@@ -99,3 +99,10 @@ def test_bad_inputs() -> None:
         score_pair([[0, 0], [1, 0]], [[0, 0], [1, 1]], m=2)
     with pytest.raises(DataFormatError, match="align"):
         score_batch([np.zeros((2, 2))], [])
+
+
+def test_batch_of_no_pairs_is_empty() -> None:
+    from eval.metrics import score_batch
+
+    s = score_batch([], [], 16)
+    assert all(len(v) == 0 for v in s.as_dict().values())

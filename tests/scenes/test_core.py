@@ -127,3 +127,9 @@ def test_cli_version_and_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     assert "udav-toolkit" in capsys.readouterr().out
     assert main([]) == 0
+
+
+def test_infinite_u_max_round_trips(tmp_path: Path) -> None:
+    rec = PredictionRecord("D1/f1/1", "udav", "ok", None, np.array([[0.0, 0], [1, 1]]), u_max=float("inf"))
+    back = read_predictions(write_predictions(tmp_path / "p.jsonl", [rec]))
+    assert back[0].u_max == float("inf")
