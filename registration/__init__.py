@@ -1,1 +1,52 @@
-"""registration package of udav-toolkit (see DESIGN.md)."""
+"""Frame registration and executed-track recovery (DESIGN.md stage 1, "register").
+
+Convention: ``H_ref_from_cur`` (3x3 float64) maps current-frame pixels (x right, y down)
+into the reference frame; see :mod:`registration.geometry`.
+
+* :func:`register_pair` -- one pair, with quality and an ok / weak / failed status;
+* :func:`register_sequence` -- consecutive pairs, bridges, keyframes, chains, gaps, drift;
+* :mod:`registration.localise` -- UGV positions from LabelMe, CSV, template tracking, GPS;
+* :func:`executed_track` -- the UGV's later positions carried back into a planning frame;
+* :mod:`registration.stage` -- the `udav register` / `udav tracks` library functions.
+"""
+
+from registration.chain import Link, SequenceRegistration, register_sequence
+from registration.config import QualityThresholds, RegistrationConfig, SequenceConfig
+from registration.geometry import (
+    compose,
+    corner_error_px,
+    cycle_error_overlap_px,
+    cycle_error_px,
+    invert,
+)
+from registration.localise import TrackerConfig, UgvObservation, UgvStatus
+from registration.pairwise import RegistrationResult, register_pair
+from registration.quality import PairStatus
+from registration.store import read_registration, write_registration
+from registration.tracks import ExecutedTrack, TrackConfig, executed_references, executed_track
+
+__all__ = [
+    "ExecutedTrack",
+    "Link",
+    "PairStatus",
+    "QualityThresholds",
+    "RegistrationConfig",
+    "RegistrationResult",
+    "SequenceConfig",
+    "SequenceRegistration",
+    "TrackConfig",
+    "TrackerConfig",
+    "UgvObservation",
+    "UgvStatus",
+    "compose",
+    "corner_error_px",
+    "cycle_error_overlap_px",
+    "cycle_error_px",
+    "executed_references",
+    "executed_track",
+    "invert",
+    "read_registration",
+    "register_pair",
+    "register_sequence",
+    "write_registration",
+]

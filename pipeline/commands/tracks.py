@@ -1,0 +1,42 @@
+"""`udav tracks`: executed UGV tracks per planning frame, as references for `udav score`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from registration.stage import tracks_for
+from registration.tracks import TrackConfig
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "tracks", help="recover the UGV's executed track per query (references of kind 'executed')",
+        description="Carry the UGV's later positions (ugv.csv, LabelMe 'ugv' shapes, or a template "
+        "tracker) back into each planning frame through the chained homographies of `udav register`, "
+        "clip to the image, truncate where the track comes closest to the query's target, and write "
+        "references JSONL (kind 'executed') plus OUT.status.json with every query's status.")
+    parser.add_argument("--sequence", required=True, type=Path, help="flight folder")
+    parser.add_argument("--registration", required=True, type=Path, help="output folder of `udav register`")
+    parser.add_argument("--queries", required=True, type=Path,
+                        help="flight folder (its PathGuides) or a references JSONL of kind pathguide")
+    parser.add_argument("--out", required=True, type=Path, help="references JSONL to write")
+    parser.add_argument("--ugv", choices=["auto", "csv", "labelme", "template"], default="auto",
+                        help="UGV position source (auto: ugv.csv, else LabelMe)")
+    parser.add_argument("--index", type=int, default=1,
+                        help="PathGuide index of the queries (1 = the forward route the UGV drove; 0 = all)")
+    parser.add_argument("--max-frames", type=int, default=TrackConfig.max_frames,
+                        help="frames to follow after the planning frame")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    results, out = tracks_for(args.sequence, args.registration, args.queries, args.out, ugv=args.ugv,
+                              index=args.index or None, config=TrackConfig(max_frames=args.max_frames))
+    ok = sum(1 for _, t in results if t.ok)
+    print(f"wrote {out}: {ok} executed track(s) of {len(results)} queries (status per query in "
+          f"{out}.status.json)")
+    for q, t in results:
+        if not t.ok:
+            print(f"  {q.query_id}: {t.status}: {t.reason}")
+    return 0

@@ -1,0 +1,158 @@
+"""Typed, frozen configuration of pairwise and sequence registration.
+
+Load from YAML/JSON with ``scenes.config.load_config(RegistrationConfig, path)``;
+unknown keys are rejected. Each field's ``metadata["help"]`` documents it. All pixel
+thresholds marked "working px" are in pixels of the working-resolution images (the
+longest side is ``working_max_side``); reported figures (``rmse_px``, corner errors)
+are in full-resolution pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+
+from scenes.errors import ConfigError
+from scenes.io import stable_hash, to_jsonable
+
+Detector = Literal["orb", "sift", "akaze"]
+Estimator = Literal["magsac", "ransac", "rho"]
+
+
+def _help(text: str) -> dict[str, str]:
+    return {"help": text}
+
+
+@dataclass(frozen=True)
+class QualityThresholds:
+    """When a pair is ``ok``, ``weak`` or ``failed`` (see :mod:`registration.quality`).
+
+    ``failed`` means the homography must not be used; ``weak`` means it is probably right
+    but poorly constrained (few inliers, small overlap, inliers bunched in a corner),
+    and ``ok`` means every figure passed.
+    """
+
+    min_inliers_failed: int = field(default=15, metadata=_help("fewer inliers than this: failed"))
+    min_inliers_ok: int = field(default=60, metadata=_help("fewer inliers than this: weak"))
+    min_inlier_ratio_ok: float = field(default=0.15, metadata=_help("inliers / ratio-test matches below this: weak"))
+    max_rmse_ok_px: float = field(default=2.5, metadata=_help("inlier reprojection RMSE above this (working px): weak"))
+    max_rmse_failed_px: float = field(default=5.0, metadata=_help("inlier RMSE above this (working px): failed"))
+    min_overlap_failed: float = field(default=0.05, metadata=_help("fraction of the current frame inside the reference below this: failed"))
+    min_overlap_ok: float = field(default=0.25, metadata=_help("overlap fraction below this: weak"))
+    min_coverage_ok: float = field(default=0.15, metadata=_help("inlier convex hull / overlap area below this: weak"))
+    min_scale: float = field(default=0.5, metadata=_help("smallest plausible local scale factor between frames: failed below"))
+    max_scale: float = field(default=2.0, metadata=_help("largest plausible local scale factor: failed above"))
+    max_anisotropy: float = field(default=1.5, metadata=_help("largest ratio of local scale factors (shear/tilt): failed above"))
+    max_corner_shift_frac: float = field(default=1.5, metadata=_help("largest corner displacement as a fraction of the image diagonal: failed above"))
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_inliers_failed <= self.min_inliers_ok:
+            raise ConfigError("need 0 < min_inliers_failed <= min_inliers_ok.", key="quality.min_inliers_failed")
+        if not 0 <= self.min_overlap_failed <= self.min_overlap_ok <= 1:
+            raise ConfigError("need 0 <= min_overlap_failed <= min_overlap_ok <= 1.", key="quality.min_overlap_ok")
+        if not 0 < self.min_scale < 1 < self.max_scale:
+            raise ConfigError("need 0 < min_scale < 1 < max_scale.", key="quality.min_scale")
+        if self.max_anisotropy < 1:
+            raise ConfigError("max_anisotropy must be >= 1.", key="quality.max_anisotropy")
+        if not 0 < self.max_rmse_ok_px <= self.max_rmse_failed_px:
+            raise ConfigError("need 0 < max_rmse_ok_px <= max_rmse_failed_px.", key="quality.max_rmse_ok_px")
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Pairwise registration: features -> ratio test -> robust homography -> ECC refinement."""
+
+    detector: Detector = field(default="orb", metadata=_help("feature detector: orb, sift or akaze"))
+    n_features: int = field(default=5000, metadata=_help("keypoints per image (orb, sift)"))
+    ratio: float = field(default=0.8, metadata=_help("Lowe ratio test threshold (best / second-best distance)"))
+    working_max_side: int = field(default=1920, metadata=_help("longest image side at working resolution (0: full resolution)"))
+    border_frac: float = field(default=0.02, metadata=_help("band at the image border excluded from features (fraction of each side)"))
+    estimator: Estimator = field(default="magsac", metadata=_help("robust estimator: magsac (cv2.USAC_MAGSAC), ransac, rho"))
+    ransac_thresh_px: float = field(default=3.0, metadata=_help("inlier threshold of the robust estimator (working px)"))
+    max_iters: int = field(default=10000, metadata=_help("robust estimator iterations"))
+    confidence: float = field(default=0.9999, metadata=_help("robust estimator confidence"))
+    clahe: bool = field(default=False, metadata=_help("equalise local contrast (CLAHE) before feature detection; helps low-contrast imagery (bare fields, NIR)"))
+    guided_matching: bool = field(default=True, metadata=_help("re-match around the first homography's prediction, then re-estimate"))
+    guided_radius_px: float = field(default=3.0, metadata=_help("search radius of guided matching (working px); like ransac_thresh_px, so that guided matches add support to the first model instead of pulling it onto another plane (parallax)"))
+    prior_radius_px: float = field(default=8.0, metadata=_help("search radius around a given prior H_init, e.g. a chained estimate (working px)"))
+    guided_ratio: float = field(default=0.9, metadata=_help("ratio test among the guided candidates"))
+    ecc: bool = field(default=True, metadata=_help("refine with cv2.findTransformECCWithMask (MOTION_HOMOGRAPHY) on a pyramid"))
+    ecc_levels: int = field(default=3, metadata=_help("pyramid levels for ECC (1: working resolution only)"))
+    ecc_max_side: int = field(default=1024, metadata=_help("longest side of the finest ECC level (px)"))
+    ecc_iters: int = field(default=40, metadata=_help("ECC iterations per level"))
+    ecc_eps: float = field(default=1e-5, metadata=_help("ECC convergence threshold on the correlation increment"))
+    ecc_max_change_px: float = field(default=3.0, metadata=_help("ECC may move the feature estimate's corners by at most this (working px), else it is rejected"))
+    ecc_max_rmse_increase: float = field(default=0.03, metadata=_help("ECC result rejected when it raises the feature inliers' RMSE by more than this fraction (parallax)"))
+    ecc_min_cc: float = field(default=0.5, metadata=_help("ECC result rejected below this correlation coefficient"))
+    min_texture_std: float = field(default=4.0, metadata=_help("grey-level standard deviation below which a frame is textureless"))
+    min_keypoints: int = field(default=30, metadata=_help("fewer keypoints than this in either image: failed"))
+    require_same_size: bool = field(default=True, metadata=_help("frames of different sizes fail (a sequence from one camera has one size)"))
+    moving_labels: tuple[str, ...] = field(default=("ugv", "person", "vehicle", "animal"),
+                                           metadata=_help("LabelMe labels of moving objects masked out of matching"))
+    mask_dilate_px: int = field(default=15, metadata=_help("moving-object masks are grown by this many full-resolution pixels"))
+    quality: QualityThresholds = field(default_factory=QualityThresholds)
+
+    def __post_init__(self) -> None:
+        if self.n_features < 10:
+            raise ConfigError(f"n_features {self.n_features} is too small.", key="n_features", fix="use >= 500")
+        if not 0 < self.ratio <= 1:
+            raise ConfigError(f"ratio {self.ratio} not in (0, 1].", key="ratio")
+        if self.working_max_side < 0 or 0 < self.working_max_side < 64:
+            raise ConfigError(f"working_max_side {self.working_max_side} must be 0 or >= 64.", key="working_max_side")
+        if not 0 <= self.border_frac < 0.4:
+            raise ConfigError(f"border_frac {self.border_frac} not in [0, 0.4).", key="border_frac")
+        if self.detector == "akaze" and not hasattr(cv2, "AKAZE_create"):
+            raise ConfigError(f"detector 'akaze' is not in this OpenCV build ({cv2.__version__}; OpenCV 5 "
+                              "moved it to opencv-contrib).", key="detector",
+                              fix="use detector: orb or sift, or install opencv-contrib-python")
+        if self.ecc_levels < 1:
+            raise ConfigError("ecc_levels must be >= 1.", key="ecc_levels")
+        if self.ransac_thresh_px <= 0:
+            raise ConfigError("ransac_thresh_px must be > 0.", key="ransac_thresh_px")
+
+    @property
+    def hash(self) -> str:
+        """Stable hash of every setting: a cached pair is reused only under the same hash."""
+        return stable_hash("registration-config-v1", to_jsonable(self))
+
+    @property
+    def method(self) -> str:
+        """Short description of the pipeline, e.g. ``orb5000+ratio0.8+usac_magsac+ecc``."""
+        est = {"magsac": "usac_magsac", "ransac": "ransac", "rho": "rho"}[self.estimator]
+        parts = [f"{self.detector}{self.n_features if self.detector != 'akaze' else ''}",
+                 f"ratio{self.ratio:g}", est]
+        if self.clahe:
+            parts.insert(0, "clahe")
+        if self.guided_matching:
+            parts.append("guided")
+        if self.ecc:
+            parts.append("ecc")
+        return "+".join(parts)
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    """Sequence registration: consecutive pairs, bridges over failures, keyframe links."""
+
+    pair: RegistrationConfig = field(default_factory=RegistrationConfig)
+    max_bridge: int = field(default=3, metadata=_help("a failed pair (t, t+1) is bridged by trying (t, t+2) ... (t, t+1+max_bridge-1)"))
+    accept_weak: bool = field(default=True, metadata=_help("weak pairs are chained (and flagged in provenance); false: treated as failed"))
+    keyframes: bool = field(default=True, metadata=_help("register frames directly against a keyframe while they overlap, to limit drift"))
+    keyframe_min_overlap: float = field(default=0.5, metadata=_help("predicted overlap with the keyframe below which a new keyframe starts"))
+    keyframe_max_gap: int = field(default=10, metadata=_help("at most this many frames between a keyframe and a directly registered frame"))
+    keyframe_max_disagreement_px: float = field(default=25.0, metadata=_help("direct and chained estimates further apart than this (full px, corner mean): the direct one is rejected as an outlier"))
+    cycle_checks: bool = field(default=True, metadata=_help("register (t, t+2) where they overlap and report cycle consistency per chain"))
+
+    def __post_init__(self) -> None:
+        if self.max_bridge < 0:
+            raise ConfigError("max_bridge must be >= 0.", key="max_bridge")
+        if not 0 < self.keyframe_min_overlap <= 1:
+            raise ConfigError("keyframe_min_overlap must be in (0, 1].", key="keyframe_min_overlap")
+        if self.keyframe_max_gap < 2:
+            raise ConfigError("keyframe_max_gap must be >= 2.", key="keyframe_max_gap")
+
+    @property
+    def hash(self) -> str:
+        return stable_hash("sequence-config-v1", to_jsonable(self))

@@ -1,0 +1,198 @@
+"""The register stage as library functions (the CLI commands only parse and print).
+
+* :func:`register_folder`: sequence folder -> ``homographies.json`` (resumable).
+* :func:`load_queries`: queries from a flight folder (its PathGuides) or a references JSONL.
+* :func:`ugv_observations`: the UGV's positions per frame from the chosen source.
+* :func:`tracks_for`: registration + queries + UGV -> executed-track references JSONL.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from registration.chain import Link, SequenceRegistration, register_sequence
+from registration.config import SequenceConfig
+from registration.localise import (
+    TrackerConfig,
+    UgvObservation,
+    missing,
+    track_template,
+    ugv_from_csv,
+    ugv_from_labelme,
+)
+from registration.masks import moving_object_mask
+from registration.store import (
+    HOMOGRAPHIES,
+    FrameSource,
+    cached_links,
+    open_sequence,
+    read_registration,
+    write_registration,
+)
+from registration.tracks import ExecutedTrack, TrackConfig, executed_references
+from scenes.errors import DataFormatError, MissingFileError
+from scenes.frames import PlanningQuery, parse_query_id
+from scenes.io import stable_hash, to_jsonable, write_json
+from scenes.records import read_references, write_references
+
+UgvSource = Literal["auto", "csv", "labelme", "template"]
+
+
+def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: SequenceConfig | None = None, *,
+                    use_masks: bool = True, progress: bool = True) -> tuple[SequenceRegistration, Path]:
+    """Register a flight (or image folder) into ``out_dir/homographies.json``.
+
+    Links already in an existing output with the same config hash are reused, and the
+    file is rewritten after every new link, so a killed run resumes where it stopped.
+    Moving objects annotated in the flight's LabelMe files (``config.pair.moving_labels``)
+    are masked out of matching when ``use_masks``.
+    """
+    cfg = config or SequenceConfig()
+    src = open_sequence(sequence_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = cached_links(out / HOMOGRAPHIES)
+    done: list[Link] = []
+
+    def mask(fid: str) -> NDArray[np.uint8] | None:
+        lp = src.label_path(fid) if use_masks else None
+        if lp is None:
+            return None
+        return moving_object_mask(lp, cfg.pair.moving_labels, dilate_px=cfg.pair.mask_dilate_px)
+
+    def save_partial(lk: Link) -> None:
+        done.append(lk)
+        partial = {**cache, **{x.key: x for x in done}}
+        write_json(out / HOMOGRAPHIES, {
+            "version": 1, "partial": True, "config_hash": cfg.hash,
+            "frames": [{"frame_id": f, "size": None} for f in src.frame_ids],
+            "pairs": [x.to_json() for x in partial.values() if x.kind == "consecutive"],
+            "links": [x.to_json() for x in partial.values() if x.kind != "consecutive"]})
+
+    reg = register_sequence(src.frame_ids, src.load, config=cfg, mask=mask, cache=cache,
+                            on_link=save_partial, progress=progress)
+    reg = SequenceRegistration(reg.frame_ids, reg.frame_sizes, reg.links, reg.chains, reg.gaps,
+                               reg.config_hash, {"sequence": str(sequence_dir), "name": src.name,
+                                                 "reused_links": sum(1 for lk in reg.links
+                                                                     if cache.get(lk.key) is lk)})
+    path = write_registration(out, reg, cfg)
+    return reg, path
+
+
+def load_queries(queries: str | Path, *, index: int | None = 1) -> list[PlanningQuery]:
+    """Queries from a flight folder (its PathGuides) or a references JSONL (kind pathguide).
+
+    ``index`` keeps the PathGuides with that index (1 = the forward route the UGV then
+    drove); None keeps all.
+    """
+    q = Path(queries)
+    if q.is_dir():
+        from scenes.flight import read_flight
+
+        out = read_flight(q).queries()
+    elif q.is_file():
+        out = []
+        for rec in read_references(q, kind="pathguide"):
+            flight, fid, idx = parse_query_id(rec.query_id)
+            out.append(PlanningQuery(rec.query_id, rec.flight, rec.frame_id, idx, rec.waypoints[0],
+                                     rec.waypoints[-1]))
+    else:
+        raise MissingFileError(q, "queries (a flight folder or a references JSONL)")
+    return [x for x in out if index is None or x.index == index]
+
+
+def ugv_observations(src: FrameSource, source: UgvSource = "auto", *,
+                     H_prev_from_next: Callable[[str, str], NDArray[np.float64] | None] | None = None,
+                     tracker: TrackerConfig | None = None) -> dict[str, UgvObservation]:
+    """The UGV's position in every frame of ``src``.
+
+    ``auto``: the flight's ``ugv.csv`` when present, else its LabelMe ``ugv`` shapes.
+    ``template``: tracked from the first frame that ``ugv.csv`` or LabelMe annotates.
+    Frames without a position are ``missing`` with a reason.
+    """
+    ids = src.frame_ids
+    fl = src.flight
+    csv_path = None if fl is None else fl.root / "ugv.csv"
+    have_csv = csv_path is not None and csv_path.is_file()
+    labels = {} if fl is None else dict(fl.labels)
+    if source == "csv" or (source == "auto" and have_csv):
+        if not have_csv:
+            raise MissingFileError(csv_path or Path(str(src.sequence.root)) / "ugv.csv", "UGV positions (ugv.csv)",
+                                   "write frame_id,x_px,y_px per frame or use --ugv labelme/template")
+        return ugv_from_csv(csv_path, ids)  # type: ignore[arg-type]
+    if source in ("labelme", "auto"):
+        if not labels:
+            raise DataFormatError("no LabelMe files and no ugv.csv: the UGV cannot be located.",
+                                  path=src.sequence.root, fix="add labels/<frame_id>.json with a 'ugv' "
+                                  "point or a ugv.csv")
+        return ugv_from_labelme(labels, ids)
+    # template tracking from the first annotated frame
+    seeds: dict[str, UgvObservation] = {}
+    if have_csv:
+        seeds = ugv_from_csv(csv_path, ids)  # type: ignore[arg-type]
+    elif labels:
+        seeds = ugv_from_labelme(labels, ids)
+    first = next((f for f in ids if f in seeds and seeds[f].ok), None)
+    if first is None or H_prev_from_next is None:
+        raise DataFormatError("template tracking needs one frame with an annotated UGV (ugv.csv or a LabelMe "
+                              "'ugv' shape) and a registration.", path=src.sequence.root)
+    xy = seeds[first].xy_px
+    assert xy is not None
+    return track_template(ids, src.load, H_prev_from_next, first, xy, tracker)
+
+
+def tracks_for(sequence_dir: str | Path, registration_dir: str | Path, queries: str | Path,
+               out_jsonl: str | Path, *, ugv: UgvSource = "auto", index: int | None = 1,
+               config: TrackConfig | None = None) -> tuple[list[tuple[PlanningQuery, ExecutedTrack]], Path]:
+    """Executed tracks of the queries, written as ``kind="executed"`` references.
+
+    Also writes ``<out>.status.json`` with every query's status and reason (failures
+    have no reference line, as a reference needs waypoints).
+    """
+    src = open_sequence(sequence_dir)
+    reg = read_registration(registration_dir)
+    missing_frames = [f for f in src.frame_ids if f not in reg.frame_ids]
+    if missing_frames:
+        raise DataFormatError(f"{len(missing_frames)} frame(s) of the sequence are not in the registration "
+                              f"(first: {missing_frames[0]}).", path=Path(registration_dir),
+                              fix="re-run `udav register` on this sequence")
+    qs = load_queries(queries, index=index)
+
+    def step(prev: str, nxt: str) -> NDArray[np.float64] | None:
+        c = reg.H_between(prev, nxt)
+        return None if c is None else c.H_ref_from_cur
+
+    obs = ugv_observations(src, ugv, H_prev_from_next=step)
+    for f in src.frame_ids:
+        obs.setdefault(f, missing(f, ugv, "no observation"))
+    producer = {"hash": stable_hash("executed-tracks-v1", reg.config_hash, to_jsonable(config or TrackConfig()),
+                                    ugv), "stage": "tracks", "registration_config_hash": reg.config_hash,
+                "ugv_source": ugv}
+    records, results = executed_references(reg, qs, obs, config=config, producer=producer)
+    out = write_references(out_jsonl, records)
+    write_json(Path(str(out) + ".status.json"), [
+        {"query_id": q.query_id, "status": str(t.status), "reason": t.reason or None,
+         "n_points": 0 if t.trajectory is None else len(t.trajectory),
+         "closest_to_target_px": t.closest_to_target_px, **{k: v for k, v in t.meta.items() if k != "skipped"},
+         "n_skipped": len(t.meta.get("skipped", []))} for q, t in results])
+    return results, out
+
+
+def describe(reg: SequenceRegistration) -> list[str]:
+    """Human-readable summary lines of a registration."""
+    s: dict[str, Any] = reg.to_json()["summary"]
+    st = s["pair_status"]
+    lines = [f"{s['n_pairs']} consecutive pairs: {st.get('ok', 0)} ok, {st.get('weak', 0)} weak, "
+             f"{st.get('failed', 0)} failed; {s['n_links']} registrations in all",
+             f"{s['n_chains']} chain(s), longest {s['longest_chain']} frames; {s['n_gaps']} gap(s)"]
+    drift = s.get("drift_cycle_median_px")
+    if drift is not None:
+        lines.append(f"drift (median cycle-consistency error over (t, t+1, t+2)): {drift:.3f} px")
+    for g in reg.gaps[:5]:
+        lines.append(f"  gap: {g.reason}")
+    return lines

@@ -1,0 +1,153 @@
+"""register_pair: known homographies recovered; failures are failures with a reason."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from registration import PairStatus, RegistrationConfig, corner_error_px, register_pair
+from registration.geometry import compose, invert
+from registration.masks import keep_mask
+from tests.registration.conftest import crop_pair, similarity
+
+SIZE = (640, 480)
+CASES = [
+    similarity(0.0, 1.0, 25.0, -18.0, (320, 240)),
+    similarity(4.0, 1.03, -40.0, 22.0, (320, 240), (2e-5, -1e-5)),
+    similarity(-6.0, 0.97, 60.0, 35.0, (320, 240), (-3e-5, 2e-5)),
+]
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_known_homography_recovered_orb_ecc(texture: np.ndarray, k: int) -> None:
+    H = CASES[k]
+    ref, cur = crop_pair(texture, H, SIZE)
+    res = register_pair(ref, cur)
+    assert res.status == PairStatus.OK, res.reason
+    # ECC refinement on a noise-free warp: well below a tenth of a pixel
+    assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.1
+    assert res.n_inliers >= 60 and 0 < res.inlier_ratio <= 1 and res.rmse_px < 2.0  # ORB keypoint jitter
+
+
+@pytest.mark.parametrize("cfg", [RegistrationConfig(ecc=False), RegistrationConfig(detector="sift", ecc=False,
+                                                                                   n_features=2000)])
+def test_known_homography_recovered_features_only(texture: np.ndarray, cfg: RegistrationConfig) -> None:
+    H = CASES[1]
+    ref, cur = crop_pair(texture, H, SIZE)
+    res = register_pair(ref, cur, config=cfg)
+    assert res.ok, res.reason
+    assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.5
+    assert res.method.startswith(cfg.detector)
+
+
+def test_working_resolution_result_is_full_resolution(texture: np.ndarray) -> None:
+    H = CASES[2]
+    ref, cur = crop_pair(texture, H, SIZE)
+    res = register_pair(ref, cur, config=RegistrationConfig(working_max_side=320))
+    assert res.ok, res.reason
+    assert res.working_scale == pytest.approx(0.5)
+    # at half resolution the error stays sub-pixel in full-resolution pixels
+    assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.5
+
+
+def test_swapping_the_frames_gives_the_inverse(texture: np.ndarray) -> None:
+    ref, cur = crop_pair(texture, CASES[1], SIZE)
+    fwd, bwd = register_pair(ref, cur), register_pair(cur, ref)
+    assert fwd.ok and bwd.ok
+    assert corner_error_px(compose(fwd.H_ref_from_cur, bwd.H_ref_from_cur), np.eye(3), *SIZE) < 0.1
+    assert corner_error_px(fwd.H_cur_from_ref, invert(fwd.H_ref_from_cur), *SIZE) < 1e-9
+
+
+def test_grey_input_works(texture: np.ndarray) -> None:
+    ref, cur = crop_pair(texture, CASES[0], SIZE)
+    res = register_pair(ref.mean(axis=2).astype(np.uint8), cur.mean(axis=2).astype(np.uint8))
+    assert res.ok and corner_error_px(res.H_ref_from_cur, CASES[0], *SIZE) < 0.1
+
+
+def test_moving_object_mask_keeps_the_estimate_on_the_ground(texture: np.ndarray) -> None:
+    """A large textured object that moves differently from the ground is masked out."""
+    H = CASES[0]
+    ref, cur = crop_pair(texture, H, SIZE)
+    patch = texture[600:840, 800:1100]  # 240 x 300 "vehicle"
+    ref, cur = ref.copy(), cur.copy()
+    ref[60:300, 40:340] = patch
+    cur[200:440, 300:600] = patch  # moved much more than the ground
+    ex_ref = np.zeros(ref.shape[:2], bool)
+    ex_ref[60:300, 40:340] = True
+    ex_cur = np.zeros(cur.shape[:2], bool)
+    ex_cur[200:440, 300:600] = True
+    masked = register_pair(ref, cur, mask_ref=keep_mask(ref.shape[:2], ex_ref, dilate_px=5),
+                           mask_cur=keep_mask(cur.shape[:2], ex_cur, dilate_px=5))
+    assert masked.ok, masked.reason
+    assert corner_error_px(masked.H_ref_from_cur, H, *SIZE) < 0.3
+
+
+def _assert_failed_honestly(res, fragment: str) -> None:
+    assert res.status == PairStatus.FAILED
+    assert fragment in res.reason
+    assert np.all(np.isnan(res.H_ref_from_cur))  # never an identity
+    assert not res.usable and res.to_json()["H_ref_from_cur"] is None
+
+
+def test_textureless_frame_fails(texture: np.ndarray) -> None:
+    ref, _ = crop_pair(texture, CASES[0], SIZE)
+    flat = np.full_like(ref, 120)
+    _assert_failed_honestly(register_pair(ref, flat), "textureless")
+    _assert_failed_honestly(register_pair(flat, flat), "textureless")
+
+
+def test_unrelated_images_are_not_ok(texture: np.ndarray) -> None:
+    ref = texture[:480, :640]
+    other = np.random.default_rng(0).integers(0, 256, ref.shape, dtype=np.uint8)
+    res = register_pair(ref, other)
+    assert res.status == PairStatus.FAILED, (res.status, res.reason)
+    assert res.reason
+    # a different part of the texture: no overlap
+    res2 = register_pair(texture[:400, :500], texture[480:880, 650:1150])
+    assert res2.status == PairStatus.FAILED, (res2.status, res2.reason)
+
+
+def test_different_sizes_fail_with_a_reason(texture: np.ndarray) -> None:
+    res = register_pair(texture[:480, :640], texture[:400, :600])
+    _assert_failed_honestly(res, "different sizes")
+    # allowed explicitly: a homography between different sizes is well defined
+    ok = register_pair(texture[:480, :640], texture[:400, :600],
+                       config=RegistrationConfig(require_same_size=False))
+    assert ok.ok and corner_error_px(ok.H_ref_from_cur, np.eye(3), 600, 400) < 0.1
+
+
+@pytest.mark.parametrize("bad", [None, "image.png", np.zeros((10, 10, 3), np.uint8), np.zeros((4, 50, 60, 3))])
+def test_bad_input_fails_without_raising(texture: np.ndarray, bad: object) -> None:
+    res = register_pair(texture[:480, :640], bad)
+    _assert_failed_honestly(res, "bad input")
+
+
+def test_prior_guides_matching(texture: np.ndarray) -> None:
+    H = CASES[2]
+    ref, cur = crop_pair(texture, H, SIZE)
+    prior = compose(np.array([[1.0, 0, 3.0], [0, 1, -2.0], [0, 0, 1]]), H)  # 3-4 px off
+    res = register_pair(ref, cur, H_init=prior)
+    assert res.ok and res.details.get("prior") == "used"
+    assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.1
+
+
+def test_result_json_round_trip(texture: np.ndarray) -> None:
+    from registration import RegistrationResult
+
+    ref, cur = crop_pair(texture, CASES[1], SIZE)
+    res = register_pair(ref, cur)
+    back = RegistrationResult.from_json(res.to_json())
+    np.testing.assert_allclose(back.H_ref_from_cur, res.H_ref_from_cur)
+    assert back.status == res.status and back.n_inliers == res.n_inliers
+
+
+def test_config_rejects_unknown_keys_and_bad_values() -> None:
+    from scenes.config import from_dict
+    from scenes.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="did you mean"):
+        from_dict(RegistrationConfig, {"detectr": "sift"})
+    with pytest.raises(ConfigError):
+        RegistrationConfig(ratio=1.5)
+    cfg = from_dict(RegistrationConfig, {"detector": "sift", "quality": {"min_inliers_ok": 80}})
+    assert cfg.quality.min_inliers_ok == 80 and cfg.hash != RegistrationConfig().hash

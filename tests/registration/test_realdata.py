@@ -1,0 +1,60 @@
+"""Real nadir photos (../shared/realdata): skipped when the folders are absent.
+
+A couple of pairs at a 1000 px working resolution: consecutive frames of a flight
+line register ok with a plausible motion; frames with no overlap across the survey's
+turns fail with a reason instead of returning a confident wrong homography.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from registration import PairStatus, RegistrationConfig, register_pair
+from registration.flightlines import read_exif_latlon, split_flight_lines
+from scenes.images import read_rgb
+
+REAL = Path(__file__).resolve().parents[3] / "shared" / "realdata"
+BRIGHTON = REAL / "drone_dataset_brighton_beach" / "images"
+SENECA = REAL / "odm_data_seneca" / "images"
+CFG = RegistrationConfig(working_max_side=1000)
+
+
+def _images(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        pytest.skip(f"real data not present: {folder}")
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg"))
+
+
+def test_brighton_flight_lines_from_gps() -> None:
+    paths = _images(BRIGHTON)
+    lines = split_flight_lines(np.array([read_exif_latlon(p) for p in paths]))
+    assert [len(line) for line in lines] == [6, 6, 6]
+
+
+def test_brighton_consecutive_pair_registers_ok() -> None:
+    paths = _images(BRIGHTON)
+    a, b = read_rgb(paths[0]), read_rgb(paths[1])
+    res = register_pair(a, b, config=CFG)
+    assert res.status == PairStatus.OK, res.reason
+    # the drone flies along the image's y axis: about half a frame height per photo
+    centre = np.array([[(a.shape[1] - 1) / 2, (a.shape[0] - 1) / 2, 1.0]]).T
+    moved = (res.H_ref_from_cur @ centre).ravel()
+    shift = moved[:2] / moved[2] - centre[:2, 0]
+    assert 0.25 * a.shape[0] < abs(shift[1]) < 0.75 * a.shape[0]
+    assert 0.4 < res.overlap < 0.8
+
+
+def test_brighton_frames_without_overlap_fail() -> None:
+    paths = _images(BRIGHTON)
+    res = register_pair(read_rgb(paths[0]), read_rgb(paths[-1]), config=CFG)  # first vs last line, ~85 m apart
+    assert res.status == PairStatus.FAILED and res.reason
+    assert np.all(np.isnan(res.H_ref_from_cur))
+
+
+def test_seneca_nir_pair_in_a_flight_line_registers_ok() -> None:
+    paths = _images(SENECA)
+    res = register_pair(read_rgb(paths[4]), read_rgb(paths[5]), config=CFG)
+    assert res.status == PairStatus.OK, res.reason
