@@ -12,7 +12,6 @@ PYTEST_ARGS ?=
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
 	touch $@
 
 $(VENV)/.torch: $(VENV)/.created

@@ -409,3 +409,22 @@ def add_traversability(run: ScoredRun, fields: Mapping[FrameKey, FrameField],
         df = pd.concat([df, rs], axis=1)
         more.append("Route set: nearest of the frame's references to the same target (and extra routes).")
     return ScoredRun(df, run.config, (*run.notes, *more), run.inputs, run.producers, run.paths)
+
+
+def with_traversability(run: ScoredRun, *, flights: Sequence[str | Path] = (),
+                        masks_dir: str | Path | None = None, mask_source: str = "segmentation",
+                        cost_config: CostConfig | None = None, gsd_m: float | None = None,
+                        config: TraversabilityConfig = TraversabilityConfig(),
+                        route_refs: Sequence[object] | None = None,
+                        route_tol_px: float | None = None) -> ScoredRun:
+    """:func:`add_traversability` with the masks of the scored frames loaded by
+    :func:`load_fields` and, when ``route_refs`` and ``route_tol_px`` are given, the route
+    sets of :func:`route_sets_from_references` (used by `udav score` and `udav run`)."""
+    df = run.per_query
+    frames = list(zip(df["dataset"].astype(str), df["frame_id"].astype(str), strict=True))
+    fields, notes = load_fields(frames, flights=flights, masks_dir=masks_dir, mask_source=mask_source,
+                                cost_config=cost_config, gsd_m=gsd_m)
+    route_sets = None
+    if route_refs is not None and route_tol_px is not None:
+        route_sets = route_sets_from_references(route_refs, target_tol_px=route_tol_px)
+    return add_traversability(run, fields, config, route_sets=route_sets, notes=notes)

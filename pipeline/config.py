@@ -16,12 +16,14 @@ from scenes.errors import ConfigError
 
 @dataclass(frozen=True)
 class SyntheticFlight:
-    """Generate the embedded synthetic sample flight instead of reading a folder."""
+    """Generate the embedded synthetic sample flight instead of reading a folder.
+
+    ``tiny`` starts from the 24-frame test flight; ``options`` are `scenes.synthetic.
+    SyntheticConfig` keys (n_frames, width, height, gsd_m, annotate_every, ...)."""
 
     seed: int = 0
-    n_frames: int | None = None
-    width: int | None = None
-    height: int | None = None
+    tiny: bool = False
+    options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -53,34 +55,37 @@ class SegmentationStage:
 
 @dataclass(frozen=True)
 class ClassicalUdav:
+    """UDAV over the stochastic A* sampler (K plans on cost maps drawn from the segmentation
+    probabilities). ``sampler`` is a `baselines.stochastic.StochasticConfig` mapping; ``tau``
+    is the threshold the report's tables and figures use, ``taus`` the sweep (one pass)."""
+
     enabled: bool = True
     k: int = 5
     k_ref: int = 5
-    taus: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
-    tau: float = 0.1
-    perturbation: str = "probabilities"
+    taus: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
+    tau: float = 0.05
+    sampler: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.tau not in self.taus:
+            raise ConfigError(f"tau {self.tau} is not among taus {list(self.taus)}.",
+                              key="planners.classical_udav.tau", fix="add it to taus")
 
 
 @dataclass(frozen=True)
 class VlmStage:
-    """VLM planner rows. backend none skips them (the report says how to add them)."""
+    """VLM planner rows (Qwen2.5-VL). ``backend: none`` skips them; the report says how to add them.
+
+    ``config`` is a ``udav plan vlm`` config mapping (see ``vlm/configs/vllm.yaml``):
+    transformers / openai settings, sampler (pixel budget, convention, crop variant) and
+    udav (k, k_ref, taus, seed). ``modes`` picks deterministic (greedy), medoid and udav.
+    """
 
     backend: Literal["none", "transformers", "openai"] = "none"
-    model: str = "Qwen/Qwen2.5-VL-7B-Instruct"
-    adapter: str | None = None
-    base_urls: tuple[str, ...] = ()
-    api_key_env: str = "OPENAI_API_KEY"
-    modes: tuple[str, ...] = ("deterministic", "medoid", "udav")
-    k: int = 5
-    k_ref: int = 5
-    taus: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2)
-    tau: float = 0.1
-    temperature: float = 0.7
-    top_p: float = 0.9
-    max_pixels: int = 768 * 28 * 28
-    convention: Literal["input_px", "image1_px", "norm1000"] = "input_px"
-    timeout_s: float = 120.0
-    extra: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+    modes: tuple[str, ...] = ("deterministic", "udav")
+    tau: float | None = None
+    """The threshold the report uses (default: the middle of the config's udav.taus)."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,7 @@ class RunConfig:
     segmentation: SegmentationStage = field(default_factory=SegmentationStage)
     planners: Planners = field(default_factory=Planners)
     m: int = 16
+    robot_radius_m: float | None = 0.3
     seeds: Seeds = field(default_factory=Seeds)
     report_queries: int = 3
 
@@ -141,7 +147,7 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
         if fl.test_fraction is not None and not 0.0 < fl.test_fraction < 1.0 and fl.n_test_frames is None:
             raise ConfigError(f"test_fraction {fl.test_fraction} is not in (0, 1).",
                               key=f"{key}.test_fraction", path=path)
-        nm = fl.name or (fl.path.name if fl.path else f"S{i + 1}")
+        nm = fl.name or (_flight_json_name(fl.path) if fl.path else f"S{i + 1}")
         if nm in names:
             raise ConfigError(f"two flights are named {nm!r}.", key=f"{key}.name", path=path,
                               fix="give each flight a distinct 'name'")
@@ -152,14 +158,31 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
     if classes is not None and not classes.is_absolute():
         classes = base / classes
     vlm = cfg.planners.vlm
-    if vlm.backend == "openai" and not vlm.base_urls:
-        raise ConfigError("backend 'openai' needs base_urls.", key="planners.vlm.base_urls", path=path,
-                          fix="e.g. base_urls: ['http://localhost:8000/v1']")
     for mode in vlm.modes:
-        if mode not in ("deterministic", "medoid", "medoid10", "udav"):
+        if mode not in ("deterministic", "medoid", "udav"):
             raise ConfigError(f"unknown mode {mode!r}.", key="planners.vlm.modes", path=path,
-                              fix="use deterministic, medoid, medoid10, udav")
+                              fix="use deterministic, medoid, udav")
+    if vlm.backend != "none":
+        from vlm.plan import PlanVlmConfig
+
+        data = {**vlm.config, "backend": vlm.backend}
+        try:
+            vcfg = from_dict(PlanVlmConfig, data, path=path, prefix="planners.vlm.config.")
+        except ConfigError:
+            raise
+        if vlm.backend == "openai" and not vcfg.openai.base_urls:
+            raise ConfigError("backend 'openai' needs base URLs.", key="planners.vlm.config.openai.base_urls",
+                              path=path, fix="e.g. base_urls: ['http://127.0.0.1:8000/v1']")
     return replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
+
+
+def _flight_json_name(root: Path) -> str:
+    import json
+
+    try:
+        return str(json.loads((root / "flight.json").read_text(encoding="utf-8")).get("name") or root.name)
+    except (OSError, ValueError):
+        return root.name  # the data stage reports a broken flight.json with its own message
 
 
 def load_run_config(path: str | Path, *, out_dir: str | Path | None = None) -> RunConfig:

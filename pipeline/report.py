@@ -33,9 +33,14 @@ pre{background:#f6f6f6;padding:0.8em;overflow-x:auto;font-size:0.85em}
 
 @dataclass
 class Table:
+    """A table of the report: ``frame`` holds the cells; ``markdown`` (when given) is used
+    verbatim in report.md; ``bold`` holds (row, col) cells to emphasise in HTML."""
+
     caption: str
     frame: pd.DataFrame
     notes: str = ""
+    markdown: str | None = None
+    bold: frozenset[tuple[int, int]] = frozenset()
 
 
 @dataclass
@@ -69,6 +74,9 @@ def render_markdown(title: str, sections: list[Section], out_dir: Path) -> str:
         for i, p in enumerate(sec.paragraphs):
             parts += [("> " + p) if (i == 0 and sec.kind) else p, ""]
         for t in sec.tables:
+            if t.markdown is not None:
+                parts += [t.markdown, ""]
+                continue
             parts += [f"**{t.caption}**", "", _md_table(t.frame), ""]
             if t.notes:
                 parts += ["<sub>" + t.notes.replace("\n", " · ") + "</sub>", ""]
@@ -98,7 +106,11 @@ def render_html(title: str, sections: list[Section]) -> str:
             for c in frame.columns:
                 if frame[c].dtype.kind == "f":
                     frame[c] = frame[c].map(_fmt)
-            tbl = frame.to_html(index=False, escape=True, border=0)
+            frame = frame.astype(str).map(html.escape)
+            for i, j in t.bold:
+                if i < len(frame) and j < frame.shape[1]:
+                    frame.iat[i, j] = f"<b>{frame.iat[i, j]}</b>"
+            tbl = frame.to_html(index=False, escape=False, border=0)
             # insert the caption right after the opening <table ...> tag
             end = tbl.index(">") + 1
             tbl = tbl[:end] + f"<caption>{html.escape(t.caption)}</caption>" + tbl[end:]

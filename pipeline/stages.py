@@ -37,6 +37,9 @@ class Stage:
     params: Any
     fn: Callable[[Path], dict[str, Any]]
     description: str = ""
+    soft_inputs: tuple[str, ...] = ()
+    """Stages whose outputs are used when they exist: their keys enter this stage's key,
+    but their failure does not stop this stage (e.g. scoring without the VLM rows)."""
 
 
 @dataclass
@@ -48,10 +51,14 @@ class StageOutcome:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def stage_keys(stages: list[Stage]) -> dict[str, str]:
+def stage_keys(stages: list[Stage], run_dir: Path | None = None) -> dict[str, str]:
+    """Key of each stage: its params, its hard inputs' keys and, for soft inputs, the key
+    they finished with on disk ("absent" when they have not finished)."""
     keys: dict[str, str] = {}
     for st in stages:
-        keys[st.name] = stable_hash(st.name, st.params, [keys[i] for i in st.inputs if i in keys])
+        soft = [(stored_key(run_dir, i) if run_dir is not None else None) or "absent"
+                for i in st.soft_inputs]
+        keys[st.name] = stable_hash(st.name, st.params, [keys[i] for i in st.inputs if i in keys], soft)
     return keys
 
 
@@ -75,7 +82,7 @@ def plan_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
             from scenes.errors import ConfigError
 
             raise ConfigError(f"{flag} {value!r} is not a stage.", fix=f"choose one of {', '.join(names)}")
-    keys = stage_keys(stages)
+    keys = stage_keys(stages, run_dir)
     decisions = []
     forced_from = names.index(from_stage) if from_stage else None
     for i, st in enumerate(stages):
@@ -103,10 +110,13 @@ def run_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
                log: Callable[[str], None] = print) -> list[StageOutcome]:
     """Run the stages that need running; a failed stage is recorded and downstream stages
     that read it are marked not-run, while independent stages still run."""
-    keys = stage_keys(stages)
+    plan_stages(run_dir, stages, only=only, from_stage=from_stage)  # validates --only/--from
     outcomes: list[StageOutcome] = []
     failed: set[str] = set()
-    for st, should_run, reason in plan_stages(run_dir, stages, only=only, from_stage=from_stage):
+    for idx in range(len(stages)):
+        # decide each stage when it is reached: soft inputs may just have finished
+        keys = stage_keys(stages, run_dir)
+        st, should_run, reason = plan_stages(run_dir, stages, only=only, from_stage=from_stage)[idx]
         if dry_run:
             log(f"[{'run ' if should_run else 'skip'}] {st.name:<12} {reason}")
             outcomes.append(StageOutcome(st.name, "planned" if should_run else "skipped", reason))

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from scenes.flight import FlightData, read_flight
-from tests.tiny_qwen import tiny_qwen_dir  # noqa: F401  (session fixture: tiny offline Qwen2.5-VL)
 from scenes.synthetic import SyntheticConfig, generate_flight
+from tests.tiny_qwen import tiny_qwen_dir  # noqa: F401  (session fixture: tiny offline Qwen2.5-VL)
 
 #: The configuration behind ``sample_flight`` (24 frames of 480x270, 4 planning frames).
 SAMPLE_CONFIG = SyntheticConfig.tiny(seed=7)

@@ -69,23 +69,13 @@ def run(args: argparse.Namespace) -> int:
 
 def _with_traversability(scored, args: argparse.Namespace):  # type: ignore[no-untyped-def]
     from costmaps.config import load_cost_config
-    from eval.traversability import (
-        TraversabilityConfig,
-        add_traversability,
-        load_fields,
-        route_sets_from_references,
-    )
+    from eval.traversability import TraversabilityConfig, with_traversability
     from scenes.records import read_references
 
-    df = scored.per_query
-    frames = list(zip(df["dataset"].astype(str), df["frame_id"].astype(str), strict=True))
-    fields, notes = load_fields(frames, flights=args.flight, masks_dir=args.masks,
-                                mask_source=args.mask_source, cost_config=load_cost_config(args.costs),
-                                gsd_m=args.gsd_m)
     config = TraversabilityConfig(robot_radius_px=args.robot_radius_px, robot_radius_m=args.robot_radius_m,
                                   step_px=args.step_px, start_exempt_px=args.start_exempt_px)
-    route_sets = None
-    if args.route_tol_px is not None:
-        refs = read_references(args.references, args.kind)
-        route_sets = route_sets_from_references(refs, target_tol_px=args.route_tol_px)
-    return add_traversability(scored, fields, config, route_sets=route_sets, notes=notes)
+    refs = read_references(args.references, args.kind) if args.route_tol_px is not None else None
+    return with_traversability(scored, flights=args.flight, masks_dir=args.masks,
+                               mask_source=args.mask_source, cost_config=load_cost_config(args.costs),
+                               gsd_m=args.gsd_m, config=config, route_refs=refs,
+                               route_tol_px=args.route_tol_px)

@@ -71,6 +71,10 @@ def test_config_errors_name_key(tmp_path: Path) -> None:
         run_config_from_mapping({"flights": [{"synthetic": {}}], "planers": {}})
     with pytest.raises(ConfigError, match=r"flights\[0\]\.path.*does not exist"):
         run_config_from_mapping({"flights": [{"path": str(tmp_path / "nope")}]})
-    with pytest.raises(ConfigError, match="base_urls"):
+    with pytest.raises(ConfigError, match="base URL"):
         run_config_from_mapping({"flights": [{"synthetic": {}}],
-                                 "planners": {"vlm": {"backend": "openai"}}})
+                                 "planners": {"vlm": {"backend": "openai",
+                                                      "config": {"openai": {"base_urls": []}}}}})
+    with pytest.raises(ConfigError, match=r"planners\.vlm\.config\.udav\.kk"):
+        run_config_from_mapping({"flights": [{"synthetic": {}}],
+                                 "planners": {"vlm": {"backend": "openai", "config": {"udav": {"kk": 1}}}}})

@@ -1,0 +1,44 @@
+"""`udav run CONFIG`: the whole comparison on real flights, as resumable stages."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--only", metavar="STAGE", help="run just this stage (if its outputs are missing or stale)")
+    p.add_argument("--from", dest="from_stage", metavar="STAGE", help="redo this stage and every later one")
+    p.add_argument("--dry-run", action="store_true", help="print what would run and why, run nothing")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run every stage on the flights of a run config (resumable)",
+                       description="Stages: data, register, tracks, segment, costmap, plan_astar, plan_cudav, "
+                       "plan_vlm, score, report. A rerun skips what is done; a changed config redoes only "
+                       "what it touches; a killed run loses only the item in flight.")
+    p.add_argument("config", type=Path, help="run config YAML (see pipeline/configs/demo.yaml)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (overrides out_dir)")
+    add_run_flags(p)
+    p.set_defaults(func=_main)
+
+
+def execute(cfg, args: argparse.Namespace) -> int:  # type: ignore[no-untyped-def]
+    from pipeline.run import run
+
+    outcomes = run(cfg, only=args.only, from_stage=args.from_stage, dry_run=args.dry_run)
+    if args.dry_run:
+        return 0
+    failed = [o for o in outcomes if o.status in ("failed", "not-run")]
+    report = cfg.out_dir / "report.html"
+    if report.is_file():
+        print(f"report: {cfg.out_dir / 'report.md'} and {report}")
+    for o in failed:
+        print(f"stage {o.name} {o.status}: {o.reason}")
+    return 1 if failed else 0
+
+
+def _main(args: argparse.Namespace) -> int:
+    from pipeline.config import load_run_config
+
+    return execute(load_run_config(args.config, out_dir=args.out), args)

@@ -1,0 +1,28 @@
+# `udav demo`: the whole comparison on the embedded synthetic sample flight, on 2 CPU cores.
+# Copy this file to start a config for your own flights: replace `synthetic:` by `path: FLIGHT_DIR`.
+name: demo
+out_dir: runs/demo
+flights:
+  - name: S1
+    synthetic: {seed: 0}          # 80 frames of 960x540, 15 annotated frames, 75 queries
+    n_test_frames: 4
+split: {block_size: 2, seed: 0, val_fraction: 0.15}   # blocks of 2 annotated frames
+segmentation:
+  enabled: true
+  source: predicted               # cost maps from the trained model, as in the paper
+  config:                         # baselines/segmentation/configs/segformer-small.yaml, 12 epochs
+    name: segformer-small
+    model: {family: segformer, variant: b0}
+    augment: {scale_min: 0.8, scale_max: 1.25, max_angle_deg: 10, class_balanced: 0.6}
+    train: {epochs: 12, batch_size: 8, crop_size: 128, crops_per_frame: 40, lr: 0.0015,
+            weight_decay: 0.01, warmup_fraction: 0.05, schedule: poly,
+            class_weights: inverse_frequency, class_weight_max: 8}
+    infer: {mode: slide, window: 544, stride: 416, batch_size: 1}
+planners:
+  human: true
+  astar: true
+  classical_udav: {enabled: true, k: 5, k_ref: 5, taus: [0.02, 0.05, 0.1, 0.2], tau: 0.05}
+  vlm:
+    backend: none                 # openai (vLLM) or transformers adds the Qwen rows, see README
+m: 16
+seeds: {split: 0, segmentation: 0, sampling: 0, bootstrap: 0}
