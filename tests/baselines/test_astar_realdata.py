@@ -30,8 +30,9 @@ import pytest
 
 from baselines.astar import plan, prepare
 from scenes.records import Status
+from tests._paths import REALDATA
 
-ROOT = Path("/work/shared/realdata/cosmonautd_Aerial_traversability/dataset")
+ROOT = REALDATA / "cosmonautd_Aerial_traversability" / "dataset"
 TILES = [f"aerial{i:02d}" for i in range(1, 9)]
 NOT_REACHED = {Status.UNREACHABLE, Status.START_BLOCKED, Status.GOAL_BLOCKED}
 

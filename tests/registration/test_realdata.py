@@ -15,8 +15,9 @@ import pytest
 from registration import PairStatus, RegistrationConfig, register_pair
 from registration.flightlines import read_exif_latlon, split_flight_lines
 from scenes.images import read_rgb
+from tests._paths import REALDATA
 
-REAL = Path(__file__).resolve().parents[3] / "shared" / "realdata"
+REAL = REALDATA
 BRIGHTON = REAL / "drone_dataset_brighton_beach" / "images"
 SENECA = REAL / "odm_data_seneca" / "images"
 CFG = RegistrationConfig(working_max_side=1000)

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from scenes.frames import PlanningQuery
+from tests._paths import REALDATA
 from tests.vlm._server import ScriptedServer
 from vlm.backends.openai_backend import OpenAIBackend, OpenAIConfig
 from vlm.geometry import DEFAULT_MAX_PIXELS, corridor_box, prepare_view, smart_resize
 from vlm.sampler import SamplerConfig, VlmSampler
 
-REAL = Path("/work/shared/realdata")
+REAL = REALDATA
 FRAMES = [REAL / "drone_dataset_brighton_beach/images/DJI_0018.JPG",
           REAL / "odm_data_seneca/images/IMG_0506.jpg",
           REAL / "cosmonautd_Aerial_traversability/dataset/images/aerial01.jpg"]
