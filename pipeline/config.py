@@ -166,10 +166,7 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
         from vlm.plan import PlanVlmConfig
 
         data = {**vlm.config, "backend": vlm.backend}
-        try:
-            vcfg = from_dict(PlanVlmConfig, data, path=path, prefix="planners.vlm.config.")
-        except ConfigError:
-            raise
+        vcfg = from_dict(PlanVlmConfig, data, path=path, prefix="planners.vlm.config.")
         if vlm.backend == "openai" and not vcfg.openai.base_urls:
             raise ConfigError("backend 'openai' needs base URLs.", key="planners.vlm.config.openai.base_urls",
                               path=path, fix="e.g. base_urls: ['http://127.0.0.1:8000/v1']")

@@ -71,7 +71,7 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
         planner_table,
         traversability_table,
     )
-    from scenes.flight import read_flight
+    from scenes.frames import parse_query_id
     from scenes.records import read_predictions, read_references
 
     tables_dir = out / "tables"
@@ -139,7 +139,7 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
     # ---------------------------------------------------------------- planner comparison + sweep
     pg_methods = set(pq_pg["method"].unique())
     labels_pg = method_labels(cfg, pg_methods)
-    taus = {m: float(m.rsplit("tau", 1)[1]) for m in labels_pg if "_tau" in m or m.startswith("udav_tau")}
+    taus = {m: float(m.rsplit("_tau", 1)[1]) for m in labels_pg if "udav_tau" in m}
     planner = planner_table(pq_pg, labels_pg, ctx_pg, taus=taus, extra=trav_cols)
     planner.write(tables_dir, "main_planner_comparison")
     written["tables"].append("main_planner_comparison")
@@ -198,10 +198,10 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
         sections.append(Section("Registration quality", lines))
 
     # ---------------------------------------------------------------- overlays
-    flights = {n: read_flight(p) for n, p in read_json(run_dir / "data" / "flights.json")["flights"].items()}
-    preds: dict[str, dict[str, Any]] = {}
-    from pipeline.run import prediction_files
+    from pipeline.run import flights_of, prediction_files
 
+    flights = flights_of(run_dir)
+    preds: dict[str, dict[str, Any]] = {}
     for f in prediction_files(run_dir):
         for r in read_predictions(f):
             preds.setdefault(r.query_id, {})[r.method] = r
@@ -220,10 +220,10 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
         "Chosen by rule: best, median and worst SegFormer + A* ADE against the executed track. Thin orange "
         "lines are the classical UDAV samples with their 95% uncertainty ellipses."])
     for rule, qid in chosen:
-        flight, fid, _ = qid.split("/")[0], "/".join(qid.split("/")[1:-1]), qid
+        flight, fid, _ = parse_query_id(qid)
         fd = flights[flight]
         img = fd.sequence.frame(fid).load_rgb()
-        q = next(x for x in fd.queries() if x.query_id == qid)
+        q = next(x for x in fd.queries() if x.query_id == qid and x.frame_id == fid)
         recs = preds.get(qid, {})
         methods = {labels_exec.get(m, m): np.asarray(r.waypoints) for m, r in recs.items()
                    if r.ok and m in sources and m != "human"}
@@ -240,12 +240,12 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
         sec_ov.images.append((f"{qid}: {rule} SegFormer + A* ADE vs executed track.", p))
         written["figures"].append(p.name)
     if chosen and trav_cols:
-        try:
-            from eval.traversability import load_fields
+        from eval.traversability import load_fields
 
-            rule, qid = chosen[-1]
-            flight, fid = qid.split("/")[0], "/".join(qid.split("/")[1:-1])
-            fields, _ = load_fields([(flight, fid)], flights=[flights[flight].root])
+        rule, qid = chosen[-1]
+        flight, fid, _ = parse_query_id(qid)
+        fields, _ = load_fields([(flight, fid)], flights=[flights[flight].root])
+        if (flight, fid) in fields:  # frames without a mask have no clearance field
             recs = preds.get(qid, {})
             methods = {labels_exec.get(m, m): np.asarray(r.waypoints) for m, r in recs.items()
                        if r.ok and m in sources}
@@ -254,8 +254,6 @@ def stage_report(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
                                      title=f"{qid}: paths coloured by clearance")
             sec_ov.images.append(("Paths coloured by clearance to the nearest lethal pixel; collisions "
                                   "marked.", p))
-        except KeyError:
-            pass
     sections.append(sec_ov)
 
     # ---------------------------------------------------------------- manifest

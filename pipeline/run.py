@@ -44,14 +44,18 @@ def _splits(run_dir: Path) -> dict[str, dict[str, str]]:
     return read_json(run_dir / "data" / "splits.json")
 
 
-def test_queries(run_dir: Path) -> list[PlanningQuery]:
-    """The planning queries of every flight's test split (all PathGuide indices)."""
+def flights_of(run_dir: Path) -> dict[str, Any]:
+    """name -> :class:`scenes.flight.FlightData` of the run's flights (read once per stage)."""
     from scenes.flight import read_flight
 
-    out: list[PlanningQuery] = []
+    return {name: read_flight(root) for name, root in _flight_dirs(run_dir).items()}
+
+
+def test_queries(run_dir: Path, flights: dict[str, Any] | None = None) -> list[PlanningQuery]:
+    """The planning queries of every flight's test split (all PathGuide indices)."""
     splits = _splits(run_dir)
-    for name, root in _flight_dirs(run_dir).items():
-        fd = read_flight(root)
+    out: list[PlanningQuery] = []
+    for name, fd in (flights if flights is not None else flights_of(run_dir)).items():
         out += [q for q in fd.queries(splits[name]) if q.split == "test"]
     return out
 
@@ -81,6 +85,10 @@ def stage_data(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
             assert fl.path is not None
             root = fl.path
         fd = read_flight(root)
+        if fd.name != fl.name:
+            raise ConfigError(f"flight folder {root} is named {fd.name!r} in flight.json but "
+                              f"{fl.name!r} in the run config.", key="flights.name",
+                              fix=f"set name: {fd.name} (query ids use the flight.json name)")
         annotated = [f for f in fd.frame_ids if f in fd.pathguides]
         if len(annotated) < 2:
             raise DataFormatError(f"flight {fl.name!r} has {len(annotated)} frame(s) with PathGuides; "
@@ -93,16 +101,11 @@ def stage_data(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
         flights[fl.name] = str(root)
         splits[fl.name] = split
         qs = [q for q in fd.queries(split) if q.split == "test"]
-        for r in fd.references():
-            if r.query_id in {q.query_id for q in qs}:
-                refs.append(dataclasses.replace(r, flight=fl.name) if r.flight != fl.name else r)
+        test_ids = {q.query_id for q in qs}
+        refs += [r for r in fd.references() if r.query_id in test_ids]
         n_test = sum(1 for v in split.values() if v == "test")
         summary[fl.name] = {"frames": len(fd.frame_ids), "annotated": len(annotated),
                             "test_frames": n_test, "test_queries": len(qs)}
-        if fd.name != fl.name:
-            raise ConfigError(f"flight folder {root} is named {fd.name!r} in flight.json but "
-                              f"{fl.name!r} in the run config.", key="flights.name",
-                              fix=f"set name: {fd.name} (query ids use the flight.json name)")
     write_json(out / "flights.json", {"flights": flights})
     write_json(out / "splits.json", splits)
     write_references(out / "references_pathguide.jsonl", refs)
@@ -165,15 +168,13 @@ def stage_segment(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
     from baselines.segmentation.checkpoint import load_segmenter
     from baselines.segmentation.infer import predict_images
     from baselines.segmentation.train import train_segmentation
-    from scenes.flight import read_flight
 
     seg_cfg = _segmentation_config(cfg, run_dir, out)
     result, test_metrics = train_segmentation(seg_cfg, resume=True)
     loaded = load_segmenter(result.run_dir, "best")
-    needed = sorted({(q.flight, q.frame_id) for q in test_queries(run_dir)})
-    dirs = _flight_dirs(run_dir)
-    for name in dirs:
-        fd = read_flight(dirs[name])
+    flights = flights_of(run_dir)
+    needed = sorted({(q.flight, q.frame_id) for q in test_queries(run_dir, flights)})
+    for name, fd in flights.items():
         items = [(fid, fd.sequence.frame(fid).load_rgb()) for fl, fid in needed if fl == name]
         predict_images(loaded.model, items, out / "pred" / name, loaded.class_map, loaded.infer,
                        window=loaded.crop_size, producer={"checkpoint": str(loaded.path)}, progress=True)
@@ -200,24 +201,18 @@ def stage_costmap(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
 
     ccfg = _cost_config(cfg)
     summary: dict[str, Any] = {}
-    dirs = _flight_dirs(run_dir)
     source = _costmap_source(cfg)
-    for name, root in dirs.items():
+    for name, fd in flights_of(run_dir).items():
+        root = fd.root
         if source == "probs":
             built = build_costmaps(out / name, ccfg, source="probs",
                                    inputs=run_dir / "segment" / "pred" / name / "probs",
-                                   gsd_m=_gsd(root), formats=("npy", "png"), progress=True)
+                                   gsd_m=fd.gsd_m, formats=("npy", "png"), progress=True)
         else:
             built = build_costmaps(out / name, ccfg, source="labels", flight=root,
                                    formats=("npy", "png"), progress=True)
         summary[name] = {"costmaps": len(built), "source": source}
     return summary
-
-
-def _gsd(root: Path) -> float | None:
-    from scenes.flight import read_flight
-
-    return read_flight(root).gsd_m
 
 
 def stage_plan_astar(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
@@ -262,14 +257,14 @@ def stage_plan_cudav(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]
     from vlm.udav import UdavConfig
 
     cu = cfg.planners.classical_udav
-    queries = test_queries(run_dir)
+    flights = flights_of(run_dir)
+    queries = test_queries(run_dir, flights)
     ccfg = _cost_config(cfg)
-    dirs = _flight_dirs(run_dir)
     summary: dict[str, Any] = {}
     scfg = from_dict(StochasticConfig, dict(cu.sampler), prefix="planners.classical_udav.sampler.")
     ucfg = UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus), seed=cfg.seeds.sampling,
                       udav_prefix=CUDAV_PREFIX)
-    for name, root in dirs.items():
+    for name, fd in flights.items():
         qs = [q for q in queries if q.flight == name]
         if not qs:
             continue
@@ -279,7 +274,7 @@ def stage_plan_cudav(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]
             p, _names = load_probabilities(_d / f"{safe_name(q.frame_id)}.npz")
             return p
 
-        sampler = StochasticAStarSampler(probs_of, ccfg, scfg, gsd_m=_gsd(root))
+        sampler = StochasticAStarSampler(probs_of, ccfg, scfg, gsd_m=fd.gsd_m)
         sampler.name = CUDAV_NAME
         res = plan_queries(sampler, qs, out / f"cudav_{name}.jsonl", mode="udav", cfg=ucfg, progress=True)
         summary[name] = {"records": res.n_records, "skipped_queries": res.n_skipped,

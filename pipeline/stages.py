@@ -74,8 +74,8 @@ def stored_key(run_dir: Path, name: str) -> str | None:
 
 
 def plan_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
-                from_stage: str | None = None) -> list[tuple[Stage, bool, str]]:
-    """Decide for each stage whether it runs and why. Returns (stage, run?, reason)."""
+                from_stage: str | None = None) -> list[tuple[Stage, bool, str, str]]:
+    """Decide for each stage whether it runs and why. Returns (stage, run?, reason, key)."""
     names = [s.name for s in stages]
     for flag, value in (("--only", only), ("--from", from_stage)):
         if value is not None and value not in names:
@@ -86,22 +86,23 @@ def plan_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
     decisions = []
     forced_from = names.index(from_stage) if from_stage else None
     for i, st in enumerate(stages):
-        if only is not None and st.name != only:
-            decisions.append((st, False, "not selected (--only)"))
-            continue
+        key = keys[st.name]
         old = stored_key(run_dir, st.name)
-        if forced_from is not None and i >= forced_from:
-            decisions.append((st, True, f"--from {from_stage}"))
-        elif only is not None and old != keys[st.name]:
-            decisions.append((st, True, "selected (--only); outputs missing or stale"))
+        if only is not None and st.name != only:
+            run, why = False, "not selected (--only)"
+        elif forced_from is not None and i >= forced_from:
+            run, why = True, f"--from {from_stage}"
+        elif only is not None and old != key:
+            run, why = True, "selected (--only); outputs missing or stale"
         elif old is None:
-            decisions.append((st, True, "no finished outputs yet"))
-        elif old != keys[st.name]:
-            decisions.append((st, True, "config or inputs changed"))
+            run, why = True, "no finished outputs yet"
+        elif old != key:
+            run, why = True, "config or inputs changed"
         elif forced_from is not None and i < forced_from:
-            decisions.append((st, False, "before --from; up to date"))
+            run, why = False, "before --from; up to date"
         else:
-            decisions.append((st, False, "up to date"))
+            run, why = False, "up to date"
+        decisions.append((st, run, why, key))
     return decisions
 
 
@@ -110,13 +111,11 @@ def run_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
                log: Callable[[str], None] = print) -> list[StageOutcome]:
     """Run the stages that need running; a failed stage is recorded and downstream stages
     that read it are marked not-run, while independent stages still run."""
-    plan_stages(run_dir, stages, only=only, from_stage=from_stage)  # validates --only/--from
     outcomes: list[StageOutcome] = []
     failed: set[str] = set()
     for idx in range(len(stages)):
         # decide each stage when it is reached: soft inputs may just have finished
-        keys = stage_keys(stages, run_dir)
-        st, should_run, reason = plan_stages(run_dir, stages, only=only, from_stage=from_stage)[idx]
+        st, should_run, reason, key = plan_stages(run_dir, stages, only=only, from_stage=from_stage)[idx]
         if dry_run:
             log(f"[{'run ' if should_run else 'skip'}] {st.name:<12} {reason}")
             outcomes.append(StageOutcome(st.name, "planned" if should_run else "skipped", reason))
@@ -145,7 +144,7 @@ def run_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
             seconds = time.perf_counter() - t0
             failed.add(st.name)
             why = f"{type(err).__name__}: {err}"
-            write_json(out_dir / "_stage.json", {"status": "failed", "key": keys[st.name],
+            write_json(out_dir / "_stage.json", {"status": "failed", "key": key,
                                                  "reason": why, "seconds": seconds})
             outcomes.append(StageOutcome(st.name, "failed", why, seconds))
             log(f"[FAIL] {st.name:<12} {why}")
@@ -155,7 +154,7 @@ def run_stages(run_dir: Path, stages: list[Stage], *, only: str | None = None,
                 traceback.print_exc()
             continue
         seconds = time.perf_counter() - t0
-        write_json(out_dir / "_stage.json", {"status": "done", "key": keys[st.name],
+        write_json(out_dir / "_stage.json", {"status": "done", "key": key,
                                              "seconds": seconds, "summary": summary})
         outcomes.append(StageOutcome(st.name, "done", reason, seconds, summary))
         log(f"[done] {st.name:<12} {seconds:.1f} s")

@@ -125,13 +125,6 @@ def overlay(image: NDArray[np.uint8], mask: NDArray[np.integer], class_map: Clas
     return np.asarray(cv2.addWeighted(image, 1.0 - alpha, colour, alpha, 0.0), dtype=np.uint8)
 
 
-def _png_bytes(arr: NDArray[np.uint8]) -> bytes:
-    ok, buf = cv2.imencode(".png", arr)
-    if not ok:  # pragma: no cover - OpenCV always encodes uint8 2-D arrays
-        raise DataFormatError("PNG encoding failed")
-    return buf.tobytes()
-
-
 @dataclass(frozen=True)
 class PredictedFrame:
     """Where one frame's prediction went (paths relative to the prediction folder)."""
@@ -160,7 +153,7 @@ def predict_images(model: SegmentationModel, items: Iterable[tuple[str, NDArray[
         probs = predict_proba(model, image, cfg, window=window, device=device)
         mask = probs.argmax(0).astype(np.uint8)
         stem = safe_name(name)
-        atomic_write_bytes(out / "masks" / f"{stem}.png", _png_bytes(mask))
+        write_rgb(out / "masks" / f"{stem}.png", mask)  # (H, W) class ids, written as grey PNG
         save_probabilities(out / "probs" / f"{stem}.npz", probs, class_map.names)
         if save_overlays:
             write_rgb(out / "overlays" / f"{stem}.png", overlay(image, mask, class_map))
