@@ -57,8 +57,9 @@ PEER = "plain_sift_magsac"
 METHODS: dict[str, RegistrationConfig] = {
     "ours": OURS,
     "ours_no_ecc": dataclasses.replace(OURS, ecc=False),
-    "plain_orb_magsac": dataclasses.replace(OURS, ecc=False, guided_matching=False),
-    "plain_sift_magsac": dataclasses.replace(OURS, detector="sift", ecc=False, guided_matching=False),
+    "plain_orb_magsac": dataclasses.replace(OURS, ecc=False, guided_matching=False, clahe_below=0.0),
+    "plain_sift_magsac": dataclasses.replace(OURS, detector="sift", ecc=False, guided_matching=False,
+                                             clahe_below=0.0),
 }
 
 
@@ -214,16 +215,27 @@ def real_dataset(folder: Path, methods: dict[str, RegistrationConfig], limit: in
             "cycles_closed": len(cyc), "triples": len(paths) - 2,
             "cycle_median_px": float(np.median(list(cyc.values()))) if cyc else None,
             "cycle_px": {paths[t].name: round(v, 3) for t, v in cyc.items()}}
-    # each method against the peer (plain SIFT + USAC_MAGSAC) on the triples both close
+    # each method against the peer (plain SIFT + USAC_MAGSAC) on the triples both close:
+    # all triples, and (the issue's criterion) triples inside one flight line, paired
+    within = {paths[t].name for t in range(len(paths) - 2) if line_of[t] == line_of[t + 2]}
     peer = out["methods"].get(PEER, {}).get("cycle_px", {})
     for m in methods:
         mine = out["methods"][m]["cycle_px"]
-        common = sorted(set(mine) & set(peer))
-        mm = float(np.median([mine[k] for k in common])) if common else None
-        pm = float(np.median([peer[k] for k in common])) if common else None
-        out["methods"][m].update({"common_with_peer": len(common), "cycle_median_common_px": mm,
-                                  "peer_cycle_median_common_px": pm,
-                                  "cycle_ratio_to_peer": None if not (mm is not None and pm) else mm / pm})
+        for tag, keys in (("", set(mine) & set(peer)), ("_within_line", set(mine) & set(peer) & within)):
+            common = sorted(keys)
+            mm = float(np.median([mine[k] for k in common])) if common else None
+            pm = float(np.median([peer[k] for k in common])) if common else None
+            out["methods"][m].update({f"common{tag}_with_peer": len(common), f"cycle_median_common{tag}_px": mm,
+                                      f"peer_cycle_median_common{tag}_px": pm,
+                                      f"cycle_ratio{tag}_to_peer": None if not (mm is not None and pm) else mm / pm})
+            if tag:
+                diff = [mine[k] - peer[k] for k in common]
+                out["methods"][m].update({
+                    "within_line_triples": len(within),
+                    "within_line_closed": len(set(mine) & within),
+                    "within_line_paired_median_diff_px": float(np.median(diff)) if diff else None,
+                    "within_line_paired_wins": int(sum(d < 0 for d in diff)),
+                    "within_line_paired_losses": int(sum(d > 0 for d in diff))})
     return out
 
 
@@ -260,17 +272,31 @@ def markdown(res: dict[str, Any]) -> str:
         lines += ["", f"## Real: {name} ({len(d['frames'])} photos {d['size'][0]}x{d['size'][1]}, working "
                   f"side {res['real_working_side']} px; flight lines from GPS: "
                   f"{[len(x) for x in d['flight_lines']]})", "",
-                  "| method | within-line ok / weak / pairs | cycles closed / triples | cycle median (px) | "
-                  "triples shared with plain SIFT | cycle median there: method / plain SIFT (px) | ratio | "
-                  "median wall time / pair (s) |", "|---|---|---|---|---|---|---|---|"]
+                  "Cycle error of a triple (a, b, c): mean distance over the a-c overlap between H_ab H_bc and "
+                  "H_ac, three independent registrations, full-resolution px. 'Closed': all three usable.", "",
+                  "| method | within-line pairs ok / weak / all | triples closed (all) | cycle median, all closed "
+                  "(px) | shared with plain SIFT: method / plain (px) | within-line triples closed | within-line "
+                  "shared: method / plain (px) | paired median difference (px) | wins / losses | median wall "
+                  "time / pair (s) |", "|---|---|---|---|---|---|---|---|---|---|"]
+
+        def px(v: float | None) -> str:
+            return "-" if v is None else f"{v:.2f}"
+
         for m, v in d["methods"].items():
-            cm = "-" if v["cycle_median_px"] is None else f"{v['cycle_median_px']:.2f}"
-            cc = "-" if v["cycle_median_common_px"] is None else \
-                f"{v['cycle_median_common_px']:.2f} / {v['peer_cycle_median_common_px']:.2f}"
-            ratio = "-" if v["cycle_ratio_to_peer"] is None else f"{v['cycle_ratio_to_peer']:.2f}"
-            lines.append(f"| {m} | {v['within_line_ok']} / {v['within_line_weak']} / {v['within_line_pairs']} | "
-                         f"{v['cycles_closed']} / {v['triples']} | {cm} | {v['common_with_peer']} | {cc} | {ratio} | "
-                         f"{v['median_time_s']:.2f} |")
+            lines.append(
+                f"| {m} | {v['within_line_ok']} / {v['within_line_weak']} / {v['within_line_pairs']} | "
+                f"{v['cycles_closed']} / {v['triples']} | {px(v['cycle_median_px'])} | "
+                f"{px(v['cycle_median_common_px'])} / {px(v['peer_cycle_median_common_px'])} "
+                f"({v['common_with_peer']}) | {v['within_line_closed']} / {v['within_line_triples']} | "
+                f"{px(v['cycle_median_common_within_line_px'])} / "
+                f"{px(v['peer_cycle_median_common_within_line_px'])} ({v['common_within_line_with_peer']}) | "
+                f"{px(v['within_line_paired_median_diff_px'])} | {v['within_line_paired_wins']} / "
+                f"{v['within_line_paired_losses']} | {v['median_time_s']:.2f} |")
+        lines.append("\nWithin-line pairs that are not ok:")
+        for m, v in d["methods"].items():
+            bad = "; ".join(f"{p['ref']}->{p['cur']}: {p['status']} ({p['reason']}) [GPS step {p['gps_step_m']} m]"
+                            for p in v["pairs"] if p["where"] == "line" and p["status"] != "ok")
+            lines.append(f"- {m}: {bad or 'none'}")
         lines.append("\nPairs across turns:")
         for m, v in d["methods"].items():
             turns = "; ".join(f"{p['ref']}->{p['cur']}: {p['status']}" + (f" ({p['reason']})" if p["reason"] else "")
@@ -309,7 +335,8 @@ def main() -> int:
     side = args.real_working_side
     real_methods = {
         "ours": dataclasses.replace(OURS, working_max_side=side),
-        "ours_clahe": dataclasses.replace(OURS, working_max_side=side, clahe=True),
+        "ours_no_clahe_retry": dataclasses.replace(OURS, working_max_side=side, clahe_below=0.0),
+        "ours_always_clahe": dataclasses.replace(OURS, working_max_side=side, clahe=True),
         "ours_sift": dataclasses.replace(OURS, detector="sift", working_max_side=side),
         "plain_sift_magsac": dataclasses.replace(METHODS["plain_sift_magsac"], working_max_side=side),
     }

@@ -73,7 +73,8 @@ class RegistrationConfig:
     ransac_thresh_px: float = field(default=3.0, metadata=_help("inlier threshold of the robust estimator (working px)"))
     max_iters: int = field(default=10000, metadata=_help("robust estimator iterations"))
     confidence: float = field(default=0.9999, metadata=_help("robust estimator confidence"))
-    clahe: bool = field(default=False, metadata=_help("equalise local contrast (CLAHE) before feature detection; helps low-contrast imagery (bare fields, NIR)"))
+    clahe: bool = field(default=False, metadata=_help("always equalise local contrast (CLAHE) before feature detection"))
+    clahe_below: float = field(default=12.0, metadata=_help("CLAHE is applied to both frames of a pair when either one's fine-scale contrast (grey std of the image minus its Gaussian blur, sigma 4 working px) is below this; low-contrast terrain such as bare fields and NIR then yields keypoints. 0: never automatically"))
     guided_matching: bool = field(default=True, metadata=_help("re-match around the first homography's prediction, then re-estimate"))
     guided_radius_px: float = field(default=3.0, metadata=_help("search radius of guided matching (working px); like ransac_thresh_px, so that guided matches add support to the first model instead of pulling it onto another plane (parallax)"))
     prior_radius_px: float = field(default=8.0, metadata=_help("search radius around a given prior H_init, e.g. a chained estimate (working px)"))
@@ -107,6 +108,8 @@ class RegistrationConfig:
             raise ConfigError(f"detector 'akaze' is not in this OpenCV build ({cv2.__version__}; OpenCV 5 "
                               "moved it to opencv-contrib).", key="detector",
                               fix="use detector: orb or sift, or install opencv-contrib-python")
+        if self.clahe_below < 0:
+            raise ConfigError(f"clahe_below {self.clahe_below} must be >= 0.", key="clahe_below", fix="use 0 to disable")
         if self.ecc_levels < 1:
             raise ConfigError("ecc_levels must be >= 1.", key="ecc_levels")
         if self.ransac_thresh_px <= 0:

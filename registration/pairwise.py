@@ -7,8 +7,10 @@ Pipeline (all steps OpenCV):
 2. grey, resize to the working resolution (longest side ``working_max_side``);
 3. keep-masks: the user's masks (moving objects) and an image-border band;
 4. texture check (grey standard deviation inside the mask);
-5. features (ORB by default; SIFT; AKAZE where the OpenCV build has it; optional CLAHE
-   for low-contrast imagery), brute-force 2-NN matching + Lowe ratio test;
+5. features (ORB by default; SIFT; AKAZE where the OpenCV build has it), brute-force
+   2-NN matching + Lowe ratio test; when a pair of low-contrast frames (bare fields,
+   NIR; :func:`fine_contrast` below ``clahe_below``) fails, steps 5-9 are tried again
+   on CLAHE-equalised frames;
 6. robust homography ``cv2.findHomography(..., cv2.USAC_MAGSAC)``, then guided matching
    (re-match within ``guided_radius_px`` of the first model's prediction) and a second
    estimate when it finds more inliers; with a prior ``H_init`` the search starts there;
@@ -21,6 +23,7 @@ Pipeline (all steps OpenCV):
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -201,6 +204,19 @@ def _clahe(grey: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """Local contrast equalisation (CLAHE, 8x8 tiles): low-contrast terrain (bare fields,
     NIR) then yields keypoints everywhere, not only at the few strong edges."""
     return np.asarray(cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(grey), dtype=np.uint8)
+
+
+def fine_contrast(grey: NDArray[np.uint8], mask: NDArray[np.uint8] | None = None) -> float:
+    """Fine-scale contrast: grey-level std of ``grey`` minus its Gaussian blur (sigma 4 px).
+
+    Measures the small-scale texture that corner detectors respond to, independent of
+    large-scale brightness changes: the real photo sets here give 14.6..26.7 for the
+    Brighton DJI frames (forest, grass, gravel) and 7.2..10.6 for the Seneca NIR frames
+    (bare fields), where CLAHE turns failed pairs into ok ones.
+    """
+    g = grey.astype(np.float32)
+    hp = g - cv2.GaussianBlur(g, (0, 0), 4.0)
+    return float(np.std(hp[mask > 0])) if mask is not None and np.any(mask) else float(np.std(hp))
 
 
 def n_features_for(config: RegistrationConfig, width: int, height: int) -> int:
@@ -394,7 +410,6 @@ def register_pair(img_ref: Any, img_cur: Any, *, config: RegistrationConfig | No
     k_ref = _border_band(_resize(m_ref, s, cv2.INTER_NEAREST)[0], cfg.border_frac)
     k_cur = _border_band(_resize(m_cur, s, cv2.INTER_NEAREST)[0], cfg.border_frac)
     figures: dict[str, Any] = {"working_scale": s}
-    details: dict[str, Any] = {}
 
     for name, g, k in (("reference", w_ref, k_ref), ("current", w_cur, k_cur)):
         if not np.any(k):
@@ -403,7 +418,29 @@ def register_pair(img_ref: Any, img_cur: Any, *, config: RegistrationConfig | No
         if std < cfg.min_texture_std:
             return failed(f"textureless {name} frame (grey std {std:.2f} < {cfg.min_texture_std})", cfg, **figures)
 
-    f_ref, f_cur = (_clahe(w_ref), _clahe(w_cur)) if cfg.clahe else (w_ref, w_cur)
+    contrast = min(fine_contrast(w_ref, k_ref), fine_contrast(w_cur, k_cur))
+    first = _estimate(w_ref, w_cur, k_ref, k_cur, s_ref, s_cur, full_ref, full_cur, cfg, H_init, cfg.clahe,
+                      figures, {"fine_contrast": round(contrast, 3)}, t0)
+    if first.status != PairStatus.FAILED or cfg.clahe or not contrast < cfg.clahe_below:
+        return first
+    # Low-contrast frames (bare fields, NIR): equalising local contrast (CLAHE) finds
+    # keypoints there, but noisier ones, so it is the second attempt, not the first.
+    second = _estimate(w_ref, w_cur, k_ref, k_cur, s_ref, s_cur, full_ref, full_cur, cfg, H_init, True,
+                       figures, {"fine_contrast": round(contrast, 3), "first_attempt": first.reason}, t0)
+    if second.status != PairStatus.FAILED:
+        return second
+    return dataclasses.replace(first, reason=f"{first.reason} (also with CLAHE: {second.reason})")
+
+
+def _estimate(w_ref: NDArray[np.uint8], w_cur: NDArray[np.uint8], k_ref: NDArray[np.uint8],
+              k_cur: NDArray[np.uint8], s_ref: tuple[float, float], s_cur: tuple[float, float],
+              full_ref: tuple[int, int], full_cur: tuple[int, int], cfg: RegistrationConfig,
+              H_init: NDArray[np.float64] | None, use_clahe: bool, figures_in: dict[str, Any],
+              details_in: dict[str, Any], t0: float) -> RegistrationResult:
+    """Steps 5-9 of :func:`register_pair` on prepared working-resolution images and masks."""
+    figures = dict(figures_in)
+    details = dict(details_in, clahe=use_clahe)
+    f_ref, f_cur = (_clahe(w_ref), _clahe(w_cur)) if use_clahe else (w_ref, w_cur)
     p_ref, d_ref = detect(f_ref, k_ref, cfg)
     p_cur, d_cur = detect(f_cur, k_cur, cfg)
     details.update(keypoints_ref=len(p_ref), keypoints_cur=len(p_cur))
@@ -492,5 +529,6 @@ def register_pair(img_ref: Any, img_cur: Any, *, config: RegistrationConfig | No
         details["rejected_H_ref_from_cur"] = H_full.tolist()
     rmse_full = rmse_work / float(np.mean(s_ref)) if np.isfinite(rmse_work) else float("nan")
     return RegistrationResult(H_full if status != PairStatus.FAILED else NAN_H, status, reason,
-                              rmse_px=rmse_full, method=cfg.method, overlap=geom.overlap,
+                              rmse_px=rmse_full, method=f"clahe+{cfg.method}" if use_clahe and not cfg.clahe else cfg.method,
+                              overlap=geom.overlap,
                               coverage=min(coverage, 1.0), details=details, **figures)

@@ -4,10 +4,13 @@ The checks, in order (thresholds in :class:`registration.config.QualityThreshold
 
 failed
     * the matrix is not finite or its mapped image corners fold (non-convex quad);
-    * a local scale factor of the mapping (singular values of its Jacobian at the
-      image corners and centre) lies outside ``[min_scale, max_scale]``, or the ratio
-      of the two factors exceeds ``max_anisotropy`` (nadir frames at similar altitude
-      are close to a similarity);
+    * a local scale factor of the mapping (singular values of its Jacobian on a grid
+      over the part of the current frame that lands in the reference) lies outside
+      ``[min_scale, max_scale]``, or the ratio of the two factors exceeds
+      ``max_anisotropy`` (nadir frames at similar altitude are close to a similarity).
+      The figures are taken where the pair is observed: at far corners outside the
+      overlap a tilted camera's homography legitimately extrapolates to large scales
+      (Seneca's fixed wing has no gimbal);
     * a corner moves further than ``max_corner_shift_frac`` image diagonals;
     * the overlap (fraction of the current frame inside the reference) is below
       ``min_overlap_failed``;
@@ -32,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from registration.config import QualityThresholds
-from registration.geometry import image_corners, is_convex_quad, local_scales, overlap_fraction
+from registration.geometry import image_corners, is_convex_quad, local_scales, overlap_fraction, overlap_grid
 from scenes.coords import apply_homography
 
 
@@ -51,7 +54,8 @@ class GeometryCheck:
     Attributes:
         overlap: fraction of the current frame's area that lands inside the reference.
         scale_min, scale_max: extreme local scale factors (singular values of the
-            Jacobian at the four corners and the centre of the current frame).
+            Jacobian on a 9 x 9 grid over the overlap; the four corners and the centre
+            of the current frame when fewer than 4 grid points overlap).
         anisotropy: largest ratio of the two local scale factors.
         max_corner_shift_frac: largest corner displacement / image diagonal.
         problems: failure reasons (empty when plausible).
@@ -80,7 +84,9 @@ def check_geometry(H_ref_from_cur: NDArray[np.float64], ref_size: tuple[int, int
     homog = np.c_[corners, np.ones(4)] @ H_ref_from_cur.T
     if not (np.all(homog[:, 2] > 0) or np.all(homog[:, 2] < 0)):
         problems.append("horizon line crosses the frame")
-    probe = np.vstack([corners, [[(w - 1) / 2, (h - 1) / 2]]])
+    probe = overlap_grid(H_ref_from_cur, ref_size, cur_size, 9)
+    if len(probe) < 4:
+        probe = np.vstack([corners, [[(w - 1) / 2, (h - 1) / 2]]])
     sv = local_scales(H_ref_from_cur, probe)
     smin, smax = float(sv.min()), float(sv.max())
     aniso = float(np.max(sv[:, 0] / np.maximum(sv[:, 1], 1e-12)))

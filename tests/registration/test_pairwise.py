@@ -151,3 +151,44 @@ def test_config_rejects_unknown_keys_and_bad_values() -> None:
         RegistrationConfig(ratio=1.5)
     cfg = from_dict(RegistrationConfig, {"detector": "sift", "quality": {"min_inliers_ok": 80}})
     assert cfg.quality.min_inliers_ok == 80 and cfg.hash != RegistrationConfig().hash
+
+
+def _low_contrast(source: str = "grass") -> np.ndarray:
+    """Grass at 8 % contrast on a smooth brightness ramp: the grey std passes the
+    texture check but FAST/ORB find no corners (like the Seneca NIR fields)."""
+    import cv2
+    from skimage import data
+
+    g = cv2.resize(getattr(data, source)(), (1200, 900)).astype(float)
+    yy, xx = np.mgrid[0:900, 0:1200]
+    ramp = 40 * np.sin(xx / 300.0) + 30 * np.cos(yy / 250.0)
+    return np.dstack([np.clip(128 + ramp + 0.08 * (g - g.mean()), 0, 255).astype(np.uint8)] * 3)
+
+
+def test_low_contrast_pair_is_retried_with_clahe() -> None:
+    H = CASES[1]
+    ref, cur = crop_pair(_low_contrast(), H, SIZE)
+    res = register_pair(ref, cur)
+    assert res.ok, res.reason
+    assert res.method.startswith("clahe+orb") and res.details["clahe"] is True
+    assert "keypoints" in res.details["first_attempt"]
+    assert res.details["fine_contrast"] < RegistrationConfig().clahe_below
+    assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.1
+    # without the fallback the same pair fails, with the reason of the first attempt
+    off = register_pair(ref, cur, config=RegistrationConfig(clahe_below=0))
+    assert off.status == PairStatus.FAILED and "keypoints" in off.reason and off.details["clahe"] is False
+
+
+def test_textured_pair_does_not_use_clahe(texture: np.ndarray) -> None:
+    ref, cur = crop_pair(texture, CASES[2], SIZE)
+    res = register_pair(ref, cur)
+    assert res.ok and res.details["clahe"] is False and not res.method.startswith("clahe")
+    assert res.details["fine_contrast"] >= RegistrationConfig().clahe_below
+
+
+def test_low_contrast_unrelated_frames_fail_after_both_attempts() -> None:
+    ref, _ = crop_pair(_low_contrast("grass"), np.eye(3), SIZE)
+    cur, _ = crop_pair(_low_contrast("gravel"), np.eye(3), SIZE)
+    res = register_pair(ref, cur)
+    assert res.status == PairStatus.FAILED
+    assert "also with CLAHE" in res.reason and np.all(np.isnan(res.H_ref_from_cur))
