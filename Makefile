@@ -37,6 +37,7 @@ test: $(VENV)/.installed-dev
 
 lint: $(VENV)/.installed-dev
 	$(VENV)/bin/ruff check scenes costmaps baselines registration vlm eval pipeline tests benchmarks
+	$(VENV)/bin/mypy scenes costmaps baselines registration vlm eval pipeline
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -35,7 +35,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from registration.config import QualityThresholds
-from registration.geometry import image_corners, is_convex_quad, local_scales, overlap_fraction, overlap_grid
+from registration.geometry import (
+    image_corners,
+    is_convex_quad,
+    local_scales,
+    overlap_fraction,
+    overlap_grid,
+)
 from scenes.coords import apply_homography
 
 

@@ -60,7 +60,7 @@ def _coerce(value: Any, tp: Any, key: str, path: Path | None) -> Any:
         if value not in args:
             raise ConfigError(f"{value!r} is not one of {list(args)}.", key=key, path=path)
         return value
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, dict):

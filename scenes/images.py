@@ -22,11 +22,8 @@ def read_rgb(path: str | Path) -> NDArray[np.uint8]:
                               fix="re-export the frame as PNG or JPEG")
     if img.dtype != np.uint8:
         img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    if img.ndim == 2:
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-    if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    code = cv2.COLOR_GRAY2RGB if img.ndim == 2 else cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB
+    return np.asarray(cv2.cvtColor(img, code), dtype=np.uint8)
 
 
 def write_rgb(path: str | Path, rgb: NDArray[np.uint8]) -> Path:

@@ -292,10 +292,10 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
     write_json(out / GT_DIR / "homographies.json", hom)
     rows = ["frame_id,timestamp_s,x_px,y_px,world_x,world_y,heading_deg,inside"]
     for i, fid in enumerate(frame_ids):
-        inside = bool(frame_box.contains(shapely.Point(ugv_frame[i])))
+        in_frame = bool(frame_box.contains(shapely.Point(ugv_frame[i])))
         rows.append(f"{fid},{float(times[i])!r},{float(ugv_frame[i, 0])!r},{float(ugv_frame[i, 1])!r},"
                     f"{float(ugv_world[i, 0])!r},{float(ugv_world[i, 1])!r},"
-                    f"{float(np.rad2deg(ugv_heading[i])):.4f},{int(inside)}")
+                    f"{float(np.rad2deg(ugv_heading[i])):.4f},{int(in_frame)}")
     atomic_write_text(out / GT_DIR / "ugv_gt.csv", "\n".join(rows) + "\n")
     _encode(out / GT_DIR / "world.png",
             cv2.cvtColor(np.clip(np.rint(rgb_world), 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))

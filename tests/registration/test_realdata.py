@@ -59,3 +59,20 @@ def test_seneca_nir_pair_in_a_flight_line_registers_ok() -> None:
     paths = _images(SENECA)
     res = register_pair(read_rgb(paths[4]), read_rgb(paths[5]), config=CFG)
     assert res.status == PairStatus.OK, res.reason
+
+
+def test_seneca_bare_field_pair_registers_after_the_clahe_retry() -> None:
+    """IMG_0505 -> IMG_0506: the second frame is bare, low-contrast field (crop rows).
+    The plain attempt fails; the CLAHE retry registers it with the flight's usual motion
+    (about 1300-1800 px between photos ~33 m apart, mostly along -y)."""
+    paths = _images(SENECA)
+    a, b = read_rgb(paths[5]), read_rgb(paths[6])
+    res = register_pair(a, b, config=CFG)
+    assert res.status == PairStatus.OK, res.reason
+    assert res.details["clahe"] is True and res.details["first_attempt"]
+    centre = np.array([[(a.shape[1] - 1) / 2, (a.shape[0] - 1) / 2, 1.0]]).T
+    moved = (res.H_ref_from_cur @ centre).ravel()
+    shift = moved[:2] / moved[2] - centre[:2, 0]
+    assert -2000 < shift[1] < -1100 and abs(shift[0]) < 800
+    off = register_pair(a, b, config=RegistrationConfig(working_max_side=1000, clahe_below=0))
+    assert off.status == PairStatus.FAILED
