@@ -419,26 +419,41 @@ def register_pair(img_ref: Any, img_cur: Any, *, config: RegistrationConfig | No
             return failed(f"textureless {name} frame (grey std {std:.2f} < {cfg.min_texture_std})", cfg, **figures)
 
     contrast = min(fine_contrast(w_ref, k_ref), fine_contrast(w_cur, k_cur))
-    first = _estimate(w_ref, w_cur, k_ref, k_cur, s_ref, s_cur, full_ref, full_cur, cfg, H_init, cfg.clahe,
-                      figures, {"fine_contrast": round(contrast, 3)}, t0)
+    prep = _Prepared(w_ref, w_cur, k_ref, k_cur, s_ref, s_cur, full_ref, full_cur, s, t0)
+    first = _estimate(prep, cfg, H_init, cfg.clahe, {"fine_contrast": round(contrast, 3)})
     if first.status != PairStatus.FAILED or cfg.clahe or not contrast < cfg.clahe_below:
         return first
     # Low-contrast frames (bare fields, NIR): equalising local contrast (CLAHE) finds
     # keypoints there, but noisier ones, so it is the second attempt, not the first.
-    second = _estimate(w_ref, w_cur, k_ref, k_cur, s_ref, s_cur, full_ref, full_cur, cfg, H_init, True,
-                       figures, {"fine_contrast": round(contrast, 3), "first_attempt": first.reason}, t0)
+    second = _estimate(prep, cfg, H_init, True, {"fine_contrast": round(contrast, 3), "first_attempt": first.reason})
     if second.status != PairStatus.FAILED:
         return second
     return dataclasses.replace(first, reason=f"{first.reason} (also with CLAHE: {second.reason})")
 
 
-def _estimate(w_ref: NDArray[np.uint8], w_cur: NDArray[np.uint8], k_ref: NDArray[np.uint8],
-              k_cur: NDArray[np.uint8], s_ref: tuple[float, float], s_cur: tuple[float, float],
-              full_ref: tuple[int, int], full_cur: tuple[int, int], cfg: RegistrationConfig,
-              H_init: NDArray[np.float64] | None, use_clahe: bool, figures_in: dict[str, Any],
-              details_in: dict[str, Any], t0: float) -> RegistrationResult:
-    """Steps 5-9 of :func:`register_pair` on prepared working-resolution images and masks."""
-    figures = dict(figures_in)
+@dataclass(frozen=True)
+class _Prepared:
+    """Steps 1-4 of :func:`register_pair`: grey working-resolution images, keep-masks,
+    the exact resize factors, the full-resolution sizes and the start time."""
+
+    w_ref: NDArray[np.uint8]
+    w_cur: NDArray[np.uint8]
+    k_ref: NDArray[np.uint8]
+    k_cur: NDArray[np.uint8]
+    s_ref: tuple[float, float]
+    s_cur: tuple[float, float]
+    full_ref: tuple[int, int]
+    full_cur: tuple[int, int]
+    working_scale: float
+    t0: float
+
+
+def _estimate(prep: _Prepared, cfg: RegistrationConfig, H_init: NDArray[np.float64] | None, use_clahe: bool,
+              details_in: dict[str, Any]) -> RegistrationResult:
+    """Steps 5-9 of :func:`register_pair` on the prepared images, with or without CLAHE."""
+    w_ref, w_cur, k_ref, k_cur = prep.w_ref, prep.w_cur, prep.k_ref, prep.k_cur
+    s_ref, s_cur, full_ref, full_cur, t0 = prep.s_ref, prep.s_cur, prep.full_ref, prep.full_cur, prep.t0
+    figures: dict[str, Any] = {"working_scale": prep.working_scale}
     details = dict(details_in, clahe=use_clahe)
     f_ref, f_cur = (_clahe(w_ref), _clahe(w_cur)) if use_clahe else (w_ref, w_cur)
     p_ref, d_ref = detect(f_ref, k_ref, cfg)
