@@ -4,9 +4,9 @@ Sections (all figures are medians unless stated):
 
 1. ``synthetic_pairs``: textures from ``skimage.data`` warped by known random homographies
    (seeded) at 1920x1080 and 3840x2160: time per pair and mean corner error (px) for
-   ours (ORB + ratio + USAC_MAGSAC + guided matching + ECC), ours without ECC, plain
-   ORB + USAC_MAGSAC and plain SIFT + USAC_MAGSAC, all at the default working resolution
-   (longest side 1920, so 4K runs at half resolution).
+   ours (SIFT + ratio + USAC_MAGSAC + guided matching + ECC), the same with ORB, ours
+   without ECC, plain ORB + USAC_MAGSAC and plain SIFT + USAC_MAGSAC, all at the default
+   working resolution (longest side 1920, so 4K runs at half resolution).
 2. ``sample_flight``: a generated synthetic flight: median corner error of consecutive
    pairs against ground truth, and the executed-track ADE over a 30-frame chain
    (ugv.csv positions carried back into frame 0) with keyframes (ours) and with
@@ -16,7 +16,9 @@ Sections (all figures are medians unless stated):
    from EXIF GPS), and the cycle-consistency error ``H_ab H_bc`` vs ``H_ac`` (mean over
    the overlap, full-resolution px of frame a) of every triple that each method can
    close with three independent registrations (no priors), plus the triples all
-   methods close.
+   methods close. ``ours`` chooses each pair's motion model from the photos' attitude
+   metadata like ``udav register`` (affine for the DJI gimbal, homography for the
+   senseFly fixed-wing); ``ours_homography`` always fits the homography.
 
 Run: ``.venv/bin/python benchmarks/registration.py [--quick]``; writes
 ``benchmarks/results/registration.json`` and ``.md``.
@@ -44,6 +46,8 @@ from registration.config import SequenceConfig  # noqa: E402
 from registration.flightlines import read_exif_latlon, split_flight_lines  # noqa: E402
 from registration.geometry import cycle_error_overlap_px  # noqa: E402
 from registration.localise import ugv_from_csv  # noqa: E402
+from registration.motion import pair_model, read_attitude  # noqa: E402
+from registration.pairwise import FEATURES  # noqa: E402
 from registration.tracks import TrackConfig, executed_track  # noqa: E402
 from scenes.coords import apply_homography  # noqa: E402
 from scenes.images import read_rgb  # noqa: E402
@@ -56,11 +60,16 @@ OURS = RegistrationConfig()
 PEER = "plain_sift_magsac"
 METHODS: dict[str, RegistrationConfig] = {
     "ours": OURS,
+    "ours_orb": dataclasses.replace(OURS, detector="orb"),
     "ours_no_ecc": dataclasses.replace(OURS, ecc=False),
-    "plain_orb_magsac": dataclasses.replace(OURS, ecc=False, guided_matching=False, clahe_below=0.0),
+    "plain_orb_magsac": dataclasses.replace(OURS, detector="orb", ecc=False, guided_matching=False,
+                                            clahe_below=0.0),
     "plain_sift_magsac": dataclasses.replace(OURS, detector="sift", ecc=False, guided_matching=False,
                                              clahe_below=0.0),
 }
+#: real-data methods whose motion model is chosen per pair from the photos' attitude
+#: metadata, as ``udav register`` does (registration.motion); the others use their own
+AUTO_MODEL = {"ours", "ours_orb", "ours_no_clahe_retry"}
 
 
 def texture(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
@@ -104,6 +113,7 @@ def synthetic_pairs(n_pairs: int, rng: np.random.Generator) -> dict[str, Any]:
             ref = cv2.warpPerspective(tex, T, (w, h), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
             cur = cv2.warpPerspective(tex, T @ H, (w, h), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR)
             for m, cfg in METHODS.items():
+                FEATURES.clear()  # each method detects its own features: no reuse across methods
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = register_pair(ref, cur, config=cfg)
                 res[m]["time_s"].append(time.perf_counter() - t0)
@@ -139,14 +149,20 @@ def sample_flight(n_frames: int) -> dict[str, Any]:
         out: dict[str, Any] = {"frames": n_frames, "size": [cfg.width, cfg.height], "chain_frames": chain}
         variants = {
             "ours (keyframes)": SequenceConfig(cycle_checks=False),
+            "ours (keyframes, feature cache off)": SequenceConfig(cycle_checks=False),
             "ours (consecutive only)": SequenceConfig(keyframes=False, cycle_checks=False),
+            "ours_orb (keyframes)": SequenceConfig(pair=METHODS["ours_orb"], cycle_checks=False),
             "plain_sift_magsac (consecutive only)": SequenceConfig(pair=METHODS["plain_sift_magsac"],
                                                                     keyframes=False, cycle_checks=False),
         }
+        size = FEATURES.size
         for name, scfg in variants.items():
+            FEATURES.clear()  # within a variant each frame's features are reused, as in `udav register`
+            FEATURES.size = 0 if "cache off" in name else size
             t0 = time.perf_counter()
             reg = register_sequence(ids, load, config=scfg)
             elapsed = time.perf_counter() - t0
+            FEATURES.size = size
             errs = [corner_error_px(lk.result.H_ref_from_cur, gt.H_ref_from_cur[(lk.ref, lk.cur)], cfg.width,
                                     cfg.height) if lk.result.usable else np.inf for lk in reg.consecutive()]
             tr = executed_track(reg, ids[0], obs, config=TrackConfig(max_frames=chain))
@@ -168,7 +184,11 @@ def centre_shift_px(H: np.ndarray, size: tuple[int, int]) -> float:
 
 def real_dataset(folder: Path, methods: dict[str, RegistrationConfig], limit: int | None,
                  gsd_m: float | None = None) -> dict[str, Any]:
-    """``gsd_m``: nominal metres per pixel, to compare each pair's centre shift with GPS."""
+    """``gsd_m``: nominal metres per pixel, to compare each pair's centre shift with GPS.
+
+    Methods in :data:`AUTO_MODEL` take each pair's motion model from the photos' attitude
+    metadata (:func:`registration.motion.pair_model`, the ``udav register`` default).
+    """
     paths = sorted(p for p in (folder / "images").iterdir() if p.suffix.lower() in (".jpg", ".jpeg"))[:limit]
     ll = np.array([read_exif_latlon(p) for p in paths])
     lines = split_flight_lines(ll)
@@ -176,6 +196,8 @@ def real_dataset(folder: Path, methods: dict[str, RegistrationConfig], limit: in
     from registration.flightlines import local_en_m
 
     en = local_en_m(ll)
+    att = [read_attitude(p) for p in paths]
+    tol = SequenceConfig().attitude_tolerance_deg
     imgs = [read_rgb(p) for p in paths]
     size = (imgs[0].shape[1], imgs[0].shape[0])
     out: dict[str, Any] = {"frames": [p.name for p in paths], "size": list(size),
@@ -184,11 +206,17 @@ def real_dataset(folder: Path, methods: dict[str, RegistrationConfig], limit: in
     for m, cfg in methods.items():
         R: dict[tuple[int, int], Any] = {}
         times = []
+        models: dict[str, int] = {}
         for i in range(len(paths) - 1):
             for j in (i + 1, i + 2):
                 if j < len(paths):
+                    pcfg = cfg
+                    if m in AUTO_MODEL:
+                        pcfg = dataclasses.replace(cfg, model=pair_model(att[i], att[j], tol)[0])
+                    models[pcfg.model] = models.get(pcfg.model, 0) + 1
+                    FEATURES.clear()  # time each pair on its own (no features reused across pairs/methods)
                     t0 = time.perf_counter()
-                    R[(i, j)] = register_pair(imgs[i], imgs[j], config=cfg)
+                    R[(i, j)] = register_pair(imgs[i], imgs[j], config=pcfg)
                     times.append(time.perf_counter() - t0)
         per[m] = R
         pairs = []
@@ -209,6 +237,7 @@ def real_dataset(folder: Path, methods: dict[str, RegistrationConfig], limit: in
                 cyc[t] = cycle_error_overlap_px(ab.H_ref_from_cur, bc.H_ref_from_cur, ac.H_ref_from_cur, size, size)
         out["methods"][m] = {
             "config": cfg.method, "median_time_s": float(np.median(times)),
+            "motion_model": "per pair from metadata" if m in AUTO_MODEL else cfg.model, "pairs_by_model": models,
             "within_line_ok": sum(p["status"] == "ok" for p in within), "within_line_pairs": len(within),
             "within_line_weak": sum(p["status"] == "weak" for p in within),
             "turn_pairs": [p for p in pairs if p["where"] == "turn"], "pairs": pairs,
@@ -252,9 +281,10 @@ def markdown(res: dict[str, Any]) -> str:
             lines.append(f"| {lab} | {m} | {v['median_time_s']:.3f} | {v.get('median_cpu_s', float('nan')):.3f} | "
                          f"{v['median_corner_px']:.3f} | {v['max_corner_px']:.3f} |")
     for lab, by in res["synthetic_pairs"].items():
-        r = by["ours"]["median_time_s"] / by["plain_sift_magsac"]["median_time_s"]
-        e = by["ours"]["median_corner_px"] / max(by["plain_sift_magsac"]["median_corner_px"], 1e-12)
-        lines.append(f"\n{lab}: ours / plain SIFT time ratio {r:.2f}, corner-error ratio {e:.2f}.")
+        for m in [x for x in ("ours", "ours_orb") if x in by]:
+            r = by[m]["median_time_s"] / by["plain_sift_magsac"]["median_time_s"]
+            e = by[m]["median_corner_px"] / max(by["plain_sift_magsac"]["median_corner_px"], 1e-12)
+            lines.append(f"\n{lab}: {m} / plain SIFT time ratio {r:.2f}, corner-error ratio {e:.2f}.")
     sf = res["sample_flight"]
     lines += ["", f"## Synthetic flight ({sf['frames']} frames {sf['size'][0]}x{sf['size'][1]}, "
               f"executed track over {sf['chain_frames']} frames)", "",
@@ -335,9 +365,10 @@ def main() -> int:
     side = args.real_working_side
     real_methods = {
         "ours": dataclasses.replace(OURS, working_max_side=side),
+        "ours_homography": dataclasses.replace(OURS, working_max_side=side),
+        "ours_orb": dataclasses.replace(OURS, detector="orb", working_max_side=side),
         "ours_no_clahe_retry": dataclasses.replace(OURS, working_max_side=side, clahe_below=0.0),
         "ours_always_clahe": dataclasses.replace(OURS, working_max_side=side, clahe=True),
-        "ours_sift": dataclasses.replace(OURS, detector="sift", working_max_side=side),
         "plain_sift_magsac": dataclasses.replace(METHODS["plain_sift_magsac"], working_max_side=side),
     }
     res.setdefault("real", {})

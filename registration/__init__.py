@@ -5,6 +5,7 @@ into the reference frame; see :mod:`registration.geometry`.
 
 * :func:`register_pair` -- one pair, with quality and an ok / weak / failed status;
 * :func:`register_sequence` -- consecutive pairs, bridges, keyframes, chains, gaps, drift;
+* :mod:`registration.motion` -- affine or homography per pair, from the photos' attitude;
 * :mod:`registration.localise` -- UGV positions from LabelMe, CSV, template tracking, GPS;
 * :func:`executed_track` -- the UGV's later positions carried back into a planning frame;
 * :mod:`registration.stage` -- the `udav register` / `udav tracks` library functions.
@@ -20,12 +21,14 @@ from registration.geometry import (
     invert,
 )
 from registration.localise import TrackerConfig, UgvObservation, UgvStatus
+from registration.motion import Attitude, pair_model, read_attitude
 from registration.pairwise import RegistrationResult, register_pair
 from registration.quality import PairStatus
 from registration.store import read_registration, write_registration
 from registration.tracks import ExecutedTrack, TrackConfig, executed_references, executed_track
 
 __all__ = [
+    "Attitude",
     "ExecutedTrack",
     "Link",
     "PairStatus",
@@ -45,6 +48,8 @@ __all__ = [
     "executed_references",
     "executed_track",
     "invert",
+    "pair_model",
+    "read_attitude",
     "read_registration",
     "register_pair",
     "register_sequence",

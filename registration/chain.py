@@ -27,6 +27,7 @@ Convention: every matrix is ``H_ref_from_cur`` (:mod:`registration.geometry`).
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -35,13 +36,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from registration.config import SequenceConfig
+from registration.config import RegistrationConfig, SequenceConfig
 from registration.geometry import (
     compose,
     corner_error_px,
     cycle_error_overlap_px,
     overlap_fraction,
 )
+from registration.motion import Attitude, pair_model
 from registration.pairwise import RegistrationResult, failed, register_pair
 from registration.quality import PairStatus
 from scenes.errors import ToolkitError
@@ -300,6 +302,7 @@ class _Images:
 def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: SequenceConfig | None = None,
                       mask: MaskLoader | None = None, cache: Mapping[str, Link] | None = None,
                       on_link: Callable[[Link], None] | None = None,
+                      attitude: Callable[[str], Attitude | None] | None = None,
                       progress: bool = False) -> SequenceRegistration:
     """Register a sequence (see the module docstring).
 
@@ -312,6 +315,9 @@ def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: Se
         cache: link key -> previously computed :class:`Link`; reused when its
             ``config_hash`` equals this config's (resumable runs).
         on_link: called after every newly computed link (e.g. to save progress).
+        attitude: frame id -> camera attitude from the photo's metadata (see
+            :mod:`registration.motion`); with ``config.auto_motion_model`` each pair's
+            motion model is chosen from it (and recorded in the link's details).
         progress: show a tqdm bar.
     """
     from tqdm import tqdm
@@ -326,6 +332,12 @@ def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: Se
 
     def usable(r: RegistrationResult) -> bool:
         return r.status == PairStatus.OK or (cfg.accept_weak and r.status == PairStatus.WEAK)
+
+    def pair_config(i: int, j: int) -> tuple[RegistrationConfig, str | None]:
+        if not cfg.auto_motion_model or attitude is None:
+            return cfg.pair, None
+        model, why = pair_model(attitude(ids[i]), attitude(ids[j]), cfg.attitude_tolerance_deg)
+        return dataclasses.replace(cfg.pair, model=model), why
 
     def run(i: int, j: int, kind: str, H_init: NDArray[np.float64] | None = None) -> Link:
         key = link_key(ids[i], ids[j], kind)
@@ -343,7 +355,10 @@ def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: Se
         if isinstance(a, str) or isinstance(b, str):
             res = failed(a if isinstance(a, str) else str(b), cfg.pair)
         else:
-            res = register_pair(a, b, config=cfg.pair, mask_ref=ma, mask_cur=mb, H_init=H_init)
+            pcfg, why = pair_config(i, j)
+            res = register_pair(a, b, config=pcfg, mask_ref=ma, mask_cur=mb, H_init=H_init)
+            if why is not None:
+                res = _with_details(res, {**res.details, "motion_model": why})
         lk = Link(ids[i], ids[j], kind, res, chash)
         links[key] = lk
         if on_link is not None:

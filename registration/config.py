@@ -19,6 +19,7 @@ from scenes.io import stable_hash, to_jsonable
 
 Detector = Literal["orb", "sift", "akaze"]
 Estimator = Literal["magsac", "ransac", "rho"]
+MotionModel = Literal["homography", "affine"]
 
 
 def _help(text: str) -> dict[str, str]:
@@ -64,11 +65,12 @@ class QualityThresholds:
 class RegistrationConfig:
     """Pairwise registration: features -> ratio test -> robust homography -> ECC refinement."""
 
-    detector: Detector = field(default="orb", metadata=_help("feature detector: orb, sift or akaze"))
+    detector: Detector = field(default="sift", metadata=_help("feature detector: sift, orb or akaze. SIFT is the default: on real survey stills over forest ORB's corners land on the tree canopy and it closes 4 of 12 low-overlap (t, t+2) triples against SIFT's 12 (benchmarks/registration.py); orb is ~3x faster per pair and as accurate on planar, well-textured scenes"))
     n_features: int = field(default=5000, metadata=_help("keypoints per image (orb, sift)"))
     ratio: float = field(default=0.8, metadata=_help("Lowe ratio test threshold (best / second-best distance)"))
     working_max_side: int = field(default=1920, metadata=_help("longest image side at working resolution (0: full resolution)"))
     border_frac: float = field(default=0.02, metadata=_help("band at the image border excluded from features (fraction of each side)"))
+    model: MotionModel = field(default="homography", metadata=_help("motion model: homography (8 DOF) or affine (6 DOF: exact for any ground plane, sloped or not, between nadir frames whose camera keeps its attitude and altitude, e.g. on a stabilised gimbal; see registration.motion)"))
     estimator: Estimator = field(default="magsac", metadata=_help("robust estimator: magsac (cv2.USAC_MAGSAC), ransac, rho"))
     ransac_thresh_px: float = field(default=3.0, metadata=_help("inlier threshold of the robust estimator (working px)"))
     max_iters: int = field(default=10000, metadata=_help("robust estimator iterations"))
@@ -79,7 +81,7 @@ class RegistrationConfig:
     guided_radius_px: float = field(default=3.0, metadata=_help("search radius of guided matching (working px); like ransac_thresh_px, so that guided matches add support to the first model instead of pulling it onto another plane (parallax)"))
     prior_radius_px: float = field(default=8.0, metadata=_help("search radius around a given prior H_init, e.g. a chained estimate (working px)"))
     guided_ratio: float = field(default=0.9, metadata=_help("ratio test among the guided candidates"))
-    ecc: bool = field(default=True, metadata=_help("refine with cv2.findTransformECCWithMask (MOTION_HOMOGRAPHY) on a pyramid"))
+    ecc: bool = field(default=True, metadata=_help("refine with cv2.findTransformECCWithMask (MOTION_HOMOGRAPHY, or MOTION_AFFINE with model: affine) on a pyramid"))
     ecc_levels: int = field(default=3, metadata=_help("pyramid levels for ECC (1: working resolution only)"))
     ecc_max_side: int = field(default=1024, metadata=_help("longest side of the finest ECC level (px)"))
     ecc_iters: int = field(default=40, metadata=_help("ECC iterations per level"))
@@ -110,6 +112,9 @@ class RegistrationConfig:
                               fix="use detector: orb or sift, or install opencv-contrib-python")
         if self.clahe_below < 0:
             raise ConfigError(f"clahe_below {self.clahe_below} must be >= 0.", key="clahe_below", fix="use 0 to disable")
+        if self.model == "affine" and self.estimator == "rho":
+            raise ConfigError("estimator 'rho' has no affine variant in OpenCV.", key="estimator",
+                              fix="use estimator: magsac or ransac with model: affine")
         if self.ecc_levels < 1:
             raise ConfigError("ecc_levels must be >= 1.", key="ecc_levels")
         if self.ransac_thresh_px <= 0:
@@ -122,12 +127,14 @@ class RegistrationConfig:
 
     @property
     def method(self) -> str:
-        """Short description of the pipeline, e.g. ``orb5000+ratio0.8+usac_magsac+ecc``."""
+        """Short description of the pipeline, e.g. ``sift5000+ratio0.8+usac_magsac+guided+ecc``."""
         est = {"magsac": "usac_magsac", "ransac": "ransac", "rho": "rho"}[self.estimator]
         parts = [f"{self.detector}{self.n_features if self.detector != 'akaze' else ''}",
                  f"ratio{self.ratio:g}", est]
         if self.clahe:
             parts.insert(0, "clahe")
+        if self.model == "affine":
+            parts.append("affine")
         if self.guided_matching:
             parts.append("guided")
         if self.ecc:
@@ -147,6 +154,8 @@ class SequenceConfig:
     keyframe_max_gap: int = field(default=10, metadata=_help("at most this many frames between a keyframe and a directly registered frame"))
     keyframe_max_disagreement_px: float = field(default=25.0, metadata=_help("direct and chained estimates further apart than this (full px, corner mean): the direct one is rejected as an outlier"))
     cycle_checks: bool = field(default=True, metadata=_help("register (t, t+2) where they overlap and report cycle consistency per chain"))
+    auto_motion_model: bool = field(default=True, metadata=_help("choose pair.model per pair from the photos' attitude metadata (registration.motion): affine when both frames report a camera attitude (DJI gimbal, senseFly) within attitude_tolerance_deg of each other, else homography; false: pair.model for every pair"))
+    attitude_tolerance_deg: float = field(default=0.5, metadata=_help("largest pitch or roll change between two frames (degrees) for which the affine model is used"))
 
     def __post_init__(self) -> None:
         if self.max_bridge < 0:
@@ -155,6 +164,8 @@ class SequenceConfig:
             raise ConfigError("keyframe_min_overlap must be in (0, 1].", key="keyframe_min_overlap")
         if self.keyframe_max_gap < 2:
             raise ConfigError("keyframe_max_gap must be >= 2.", key="keyframe_max_gap")
+        if self.attitude_tolerance_deg < 0:
+            raise ConfigError("attitude_tolerance_deg must be >= 0.", key="attitude_tolerance_deg")
 
     @property
     def hash(self) -> str:

@@ -7,14 +7,16 @@ Pipeline (all steps OpenCV):
 2. grey, resize to the working resolution (longest side ``working_max_side``);
 3. keep-masks: the user's masks (moving objects) and an image-border band;
 4. texture check (grey standard deviation inside the mask);
-5. features (ORB by default; SIFT; AKAZE where the OpenCV build has it), brute-force
+5. features (SIFT by default; ORB; AKAZE where the OpenCV build has it), brute-force
    2-NN matching + Lowe ratio test; when a pair of low-contrast frames (bare fields,
    NIR; :func:`fine_contrast` below ``clahe_below``) fails, steps 5-9 are tried again
    on CLAHE-equalised frames;
-6. robust homography ``cv2.findHomography(..., cv2.USAC_MAGSAC)``, then guided matching
+6. robust homography ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` (or, with ``model:
+   affine``, ``cv2.estimateAffine2D`` with the same estimator: see
+   :mod:`registration.motion` for when that is the exact model), then guided matching
    (re-match within ``guided_radius_px`` of the first model's prediction) and a second
    estimate when it finds more inliers; with a prior ``H_init`` the search starts there;
-7. optional ECC refinement (``cv2.findTransformECCWithMask``, MOTION_HOMOGRAPHY) on a
+7. optional ECC refinement (``cv2.findTransformECCWithMask``, MOTION_HOMOGRAPHY/AFFINE) on a
    coarse-to-fine pyramid, accepted only when it stays close to the feature estimate,
    correlates well and does not worsen the feature inliers' fit (parallax guard);
 8. back to full resolution by conjugating with the resize (``geometry.to_full_resolution``);
@@ -24,7 +26,10 @@ Pipeline (all steps OpenCV):
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import time
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,7 +69,7 @@ class RegistrationResult:
         rmse_px: RMS reprojection error of the inliers under the returned homography,
             full-resolution pixels of the reference image (NaN when not estimated).
         working_scale: resize factor from full to working resolution (<= 1).
-        method: pipeline description, e.g. ``orb5000+ratio0.8+usac_magsac+ecc``.
+        method: pipeline description, e.g. ``sift5000+ratio0.8+usac_magsac+guided+ecc``.
         overlap: fraction of the current frame inside the reference (0 when unknown).
         coverage: convex hull of the inliers / overlap area (0 when unknown).
         details: extra figures (keypoint counts, ECC outcome, timing, rejected estimate).
@@ -237,13 +242,69 @@ def _detector(config: RegistrationConfig, n_features: int | None = None) -> tupl
     return cv2.AKAZE_create(threshold=5e-4), cv2.NORM_HAMMING  # type: ignore[attr-defined]
 
 
+class FeatureCache:
+    """Keypoints and descriptors of the last ``size`` working images (LRU).
+
+    In a sequence every frame takes part in up to four registrations ((t-1, t),
+    (t, t+1), the (t, t+2) cycle checks, keyframe links); SIFT detection is about a third
+    of a pair's time, so each frame is detected once. The key is a BLAKE2 digest of the
+    working image and its keep-mask plus the detector settings (~3 ms at 1080p), so a
+    changed mask, contrast equalisation or setting is a miss, never a stale hit.
+    """
+
+    def __init__(self, size: int = 8) -> None:
+        self.size = size
+        self.hits = 0
+        self.misses = 0
+        self._items: OrderedDict[tuple[Any, ...], tuple[NDArray[np.float32], NDArray[Any] | None]] = OrderedDict()
+
+    def clear(self) -> None:
+        self._items.clear()
+        self.hits = self.misses = 0
+
+    def get(self, grey: NDArray[np.uint8], mask: NDArray[np.uint8], settings: tuple[Any, ...],
+            compute: Callable[[], tuple[NDArray[np.float32], NDArray[Any] | None]]
+            ) -> tuple[NDArray[np.float32], NDArray[Any] | None]:
+        if self.size <= 0:
+            return compute()
+        digest = hashlib.blake2b(np.ascontiguousarray(grey).data, digest_size=16)
+        digest.update(np.ascontiguousarray(mask).data)
+        key = (*settings, grey.shape, digest.hexdigest())
+        hit = self._items.get(key)
+        if hit is not None:
+            self.hits += 1
+            self._items.move_to_end(key)
+            return hit
+        self.misses += 1
+        out = compute()
+        self._items[key] = out
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return out
+
+
+#: the process-wide cache used by :func:`detect` (``FEATURES.size = 0`` turns it off)
+FEATURES = FeatureCache()
+
+
 def detect(grey: NDArray[np.uint8], mask: NDArray[np.uint8], config: RegistrationConfig
            ) -> tuple[NDArray[np.float32], NDArray[Any] | None]:
-    """Keypoint positions (N, 2) float32 (x, y working px) and descriptors (N, D)."""
-    det, _ = _detector(config, n_features_for(config, grey.shape[1], grey.shape[0]))
-    kps, desc = det.detectAndCompute(grey, mask)
-    pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
-    return pts, desc
+    """Keypoint positions (N, 2) float32 (x, y working px) and descriptors (N, D).
+
+    Results are memoised in :data:`FEATURES`; callers must not modify them in place.
+    """
+    n = n_features_for(config, grey.shape[1], grey.shape[0])
+
+    def compute() -> tuple[NDArray[np.float32], NDArray[Any] | None]:
+        det, _ = _detector(config, n)
+        kps, desc = det.detectAndCompute(grey, mask)
+        pts = np.array([k.pt for k in kps], dtype=np.float32).reshape(-1, 2)
+        pts.setflags(write=False)
+        if desc is not None:
+            desc.setflags(write=False)
+        return pts, desc
+
+    return FEATURES.get(grey, mask, (config.detector, n), compute)
 
 
 def match(desc_ref: NDArray[Any], desc_cur: NDArray[Any], config: RegistrationConfig
@@ -312,6 +373,29 @@ def guided_match(p_ref: NDArray[np.float32], d_ref: NDArray[Any], p_cur: NDArray
 _ESTIMATORS = {"magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC, "rho": cv2.RHO}
 
 
+def fit_model(src: NDArray[np.float32], dst: NDArray[np.float32], config: RegistrationConfig
+              ) -> tuple[NDArray[np.float64] | None, NDArray[np.bool_] | None]:
+    """Robust ``dst ~ H src`` (working px) with the configured model and estimator.
+
+    ``model: homography`` is ``cv2.findHomography``; ``model: affine`` is
+    ``cv2.estimateAffine2D`` with the same estimator and threshold, returned as a 3x3
+    matrix with last row (0, 0, 1) (see :class:`RegistrationConfig` for when the affine
+    model is the right one). Returns (None, None) when no model is found.
+    """
+    if config.model == "affine":
+        A, inl = cv2.estimateAffine2D(src, dst, method=_ESTIMATORS[config.estimator],
+                                      ransacReprojThreshold=config.ransac_thresh_px, maxIters=config.max_iters,
+                                      confidence=config.confidence)
+        if A is None or inl is None:
+            return None, None
+        return np.vstack([np.asarray(A, dtype=np.float64), [0.0, 0.0, 1.0]]), inl.ravel().astype(bool)
+    H, inl = cv2.findHomography(src, dst, _ESTIMATORS[config.estimator], config.ransac_thresh_px,
+                                maxIters=config.max_iters, confidence=config.confidence)
+    if H is None or inl is None:
+        return None, None
+    return compose(H), inl.ravel().astype(bool)
+
+
 # --------------------------------------------------------------------------- ECC
 
 def refine_ecc(grey_ref: NDArray[np.uint8], grey_cur: NDArray[np.uint8], H_ref_from_cur: NDArray[np.float64],
@@ -330,6 +414,8 @@ def refine_ecc(grey_ref: NDArray[np.uint8], grey_cur: NDArray[np.uint8], H_ref_f
     info: dict[str, Any] = {}
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, config.ecc_iters, config.ecc_eps)
     cc = float("nan")
+    affine = config.model == "affine"
+    motion = cv2.MOTION_AFFINE if affine else cv2.MOTION_HOMOGRAPHY
     for level in reversed(range(config.ecc_levels)):
         s = top / (2 ** level)
         r, sr = _resize(grey_ref, s, cv2.INTER_AREA)
@@ -339,12 +425,17 @@ def refine_ecc(grey_ref: NDArray[np.uint8], grey_cur: NDArray[np.uint8], H_ref_f
         mr, _ = _resize(mask_ref, s, cv2.INTER_NEAREST)
         mc, _ = _resize(mask_cur, s, cv2.INTER_NEAREST)
         W_l = compose(scaling(sc), W, np.linalg.inv(scaling(sr))).astype(np.float32)
+        if affine:
+            W_l = W_l[:2].copy()
         try:
-            cc, W_found = cv2.findTransformECCWithMask(r, c, mr, mc, W_l, cv2.MOTION_HOMOGRAPHY, criteria, 5)
+            cc, W_found = cv2.findTransformECCWithMask(r, c, mr, mc, W_l, motion, criteria, 5)
         except cv2.error as err:
             info["ecc"] = f"not converged at level {level}: {str(err).strip().splitlines()[-1][:120]}"
             return None, info
-        W = compose(np.linalg.inv(scaling(sc)), np.asarray(W_found, dtype=np.float64), scaling(sr))
+        W_f = np.asarray(W_found, dtype=np.float64)
+        if affine:
+            W_f = np.vstack([W_f, [0.0, 0.0, 1.0]])
+        W = compose(np.linalg.inv(scaling(sc)), W_f, scaling(sr))
     info["ecc_cc"] = round(float(cc), 6)
     if not np.isfinite(cc) or cc < config.ecc_min_cc:
         info["ecc"] = f"rejected: correlation {cc:.3f} < {config.ecc_min_cc}"
@@ -474,10 +565,9 @@ def _estimate(prep: _Prepared, cfg: RegistrationConfig, H_init: NDArray[np.float
         details["prior_guided_matches"] = len(i_ref)
         if len(i_ref) >= max(q.min_inliers_failed, 4):
             src, dst = p_cur[i_cur], p_ref[i_ref]
-            H_est, inl = cv2.findHomography(src, dst, _ESTIMATORS[cfg.estimator], cfg.ransac_thresh_px,
-                                            maxIters=cfg.max_iters, confidence=cfg.confidence)
+            H_est, inl = fit_model(src, dst, cfg)
             if H_est is not None and inl is not None and int(inl.sum()) >= q.min_inliers_failed:
-                H_work, inliers, n_matches = compose(H_est), inl.ravel().astype(bool), len(i_ref)
+                H_work, inliers, n_matches = H_est, inl, len(i_ref)
                 details["prior"] = "used"
         if H_work is None:
             details["prior"] = "too few matches around the prior; matched globally"
@@ -489,21 +579,18 @@ def _estimate(prep: _Prepared, cfg: RegistrationConfig, H_init: NDArray[np.float
                           "the frames do not overlap or are textureless", cfg, details=details,
                           n_matches=n_matches, **figures)
         src, dst = p_cur[i_cur], p_ref[i_ref]
-        H_est, inl = cv2.findHomography(src, dst, _ESTIMATORS[cfg.estimator], cfg.ransac_thresh_px,
-                                        maxIters=cfg.max_iters, confidence=cfg.confidence)
+        H_est, inl = fit_model(src, dst, cfg)
         if H_est is None or inl is None:
-            return failed(f"robust estimation found no homography among {n_matches} matches", cfg,
+            return failed(f"robust estimation found no {cfg.model} among {n_matches} matches", cfg,
                           details=details, n_matches=n_matches, **figures)
-        H_work, inliers = compose(H_est), inl.ravel().astype(bool)
+        H_work, inliers = H_est, inl
         if cfg.guided_matching and int(inliers.sum()) >= 8:
             gi_ref, gi_cur = guided_match(p_ref, d_ref, p_cur, d_cur, H_work, cfg)
             details["guided_matches"] = len(gi_ref)
             if len(gi_ref) > n_matches:
-                H_g, inl_g = cv2.findHomography(p_cur[gi_cur], p_ref[gi_ref], _ESTIMATORS[cfg.estimator],
-                                                cfg.ransac_thresh_px, maxIters=cfg.max_iters,
-                                                confidence=cfg.confidence)
+                H_g, inl_g = fit_model(p_cur[gi_cur], p_ref[gi_ref], cfg)
                 if H_g is not None and inl_g is not None and int(inl_g.sum()) > int(inliers.sum()):
-                    i_ref, i_cur, H_work, inliers = gi_ref, gi_cur, compose(H_g), inl_g.ravel().astype(bool)
+                    i_ref, i_cur, H_work, inliers = gi_ref, gi_cur, H_g, inl_g
                     n_matches = len(i_ref)
                     src, dst = p_cur[i_cur], p_ref[i_ref]
     figures["n_matches"] = n_matches

@@ -26,6 +26,7 @@ from registration.localise import (
     ugv_from_labelme,
 )
 from registration.masks import moving_object_mask
+from registration.motion import read_attitude
 from registration.store import (
     HOMOGRAPHIES,
     FrameSource,
@@ -50,7 +51,8 @@ def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: Seque
     Links already in an existing output with the same config hash are reused, and the
     file is rewritten after every new link, so a killed run resumes where it stopped.
     Moving objects annotated in the flight's LabelMe files (``config.pair.moving_labels``)
-    are masked out of matching when ``use_masks``.
+    are masked out of matching when ``use_masks``. Each pair's motion model (affine or
+    homography) is chosen from the photos' attitude metadata (``config.auto_motion_model``).
     """
     cfg = config or SequenceConfig()
     src = open_sequence(sequence_dir)
@@ -74,8 +76,9 @@ def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: Seque
             "pairs": [x.to_json() for x in partial.values() if x.kind == "consecutive"],
             "links": [x.to_json() for x in partial.values() if x.kind != "consecutive"]})
 
+    attitudes = {fid: read_attitude(src.sequence.frame(fid).path) for fid in src.frame_ids}
     reg = register_sequence(src.frame_ids, src.load, config=cfg, mask=mask, cache=cache,
-                            on_link=save_partial, progress=progress)
+                            on_link=save_partial, attitude=attitudes.get, progress=progress)
     reg = SequenceRegistration(reg.frame_ids, reg.frame_sizes, reg.links, reg.chains, reg.gaps,
                                reg.config_hash, {"sequence": str(sequence_dir), "name": src.name,
                                                  "reused_links": sum(1 for lk in reg.links
@@ -193,6 +196,13 @@ def describe(reg: SequenceRegistration) -> list[str]:
     drift = s.get("drift_cycle_median_px")
     if drift is not None:
         lines.append(f"drift (median cycle-consistency error over (t, t+1, t+2)): {drift:.3f} px")
+    models: dict[str, int] = {}
+    for lk in reg.links:
+        if lk.result.method:
+            m = "affine" if "+affine" in lk.result.method else "homography"
+            models[m] = models.get(m, 0) + 1
+    if models:
+        lines.append("motion model: " + ", ".join(f"{n} {m}" for m, n in sorted(models.items())) + " registrations")
     for g in reg.gaps[:5]:
         lines.append(f"  gap: {g.reason}")
     return lines

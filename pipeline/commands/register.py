@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", type=Path, default=None, help="YAML/JSON SequenceConfig (keys: pair, "
                         "max_bridge, keyframes, ...)")
     parser.add_argument("--detector", choices=["orb", "sift", "akaze"], default=None, help="feature detector")
+    parser.add_argument("--model", choices=["auto", "homography", "affine"], default=None,
+                        help="motion model per pair; auto (default): affine where both photos report the same "
+                        "camera attitude (stabilised gimbal, DJI/senseFly XMP) within attitude_tolerance_deg, "
+                        "else homography")
     parser.add_argument("--working-max-side", type=int, default=None, help="longest side at working resolution")
     parser.add_argument("--no-ecc", action="store_true", help="skip the ECC refinement")
     parser.add_argument("--no-keyframes", action="store_true", help="no direct keyframe links (drift control)")
@@ -44,6 +48,11 @@ def build_config(args: argparse.Namespace) -> SequenceConfig:
     if args.no_ecc:
         pair["ecc"] = False
     seq: dict[str, Any] = {}
+    if args.model == "auto":
+        seq["auto_motion_model"] = True
+    elif args.model:
+        seq["auto_motion_model"] = False
+        pair["model"] = args.model
     if args.no_keyframes:
         seq["keyframes"] = False
     if args.no_cycle_checks:

@@ -8,6 +8,7 @@ import pytest
 from registration import PairStatus, RegistrationConfig, corner_error_px, register_pair
 from registration.geometry import compose, invert
 from registration.masks import keep_mask
+from scenes.errors import ConfigError
 from tests.registration.conftest import crop_pair, similarity
 
 SIZE = (640, 480)
@@ -18,19 +19,21 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("detector", ["sift", "orb"])
 @pytest.mark.parametrize("k", range(len(CASES)))
-def test_known_homography_recovered_orb_ecc(texture: np.ndarray, k: int) -> None:
+def test_known_homography_recovered_with_ecc(texture: np.ndarray, k: int, detector: str) -> None:
     H = CASES[k]
     ref, cur = crop_pair(texture, H, SIZE)
-    res = register_pair(ref, cur)
+    res = register_pair(ref, cur, config=RegistrationConfig(detector=detector))  # type: ignore[arg-type]
     assert res.status == PairStatus.OK, res.reason
     # ECC refinement on a noise-free warp: well below a tenth of a pixel
     assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.1
-    assert res.n_inliers >= 60 and 0 < res.inlier_ratio <= 1 and res.rmse_px < 2.0  # ORB keypoint jitter
+    assert res.n_inliers >= 60 and 0 < res.inlier_ratio <= 1 and res.rmse_px < 2.0  # keypoint jitter
+    assert res.method.startswith(detector)
 
 
-@pytest.mark.parametrize("cfg", [RegistrationConfig(ecc=False), RegistrationConfig(detector="sift", ecc=False,
-                                                                                   n_features=2000)])
+@pytest.mark.parametrize("cfg", [RegistrationConfig(detector="orb", ecc=False),
+                                 RegistrationConfig(detector="sift", ecc=False, n_features=2000)])
 def test_known_homography_recovered_features_only(texture: np.ndarray, cfg: RegistrationConfig) -> None:
     H = CASES[1]
     ref, cur = crop_pair(texture, H, SIZE)
@@ -143,7 +146,6 @@ def test_result_json_round_trip(texture: np.ndarray) -> None:
 
 def test_config_rejects_unknown_keys_and_bad_values() -> None:
     from scenes.config import from_dict
-    from scenes.errors import ConfigError
 
     with pytest.raises(ConfigError, match="did you mean"):
         from_dict(RegistrationConfig, {"detectr": "sift"})
@@ -155,7 +157,8 @@ def test_config_rejects_unknown_keys_and_bad_values() -> None:
 
 def _low_contrast(source: str = "grass") -> np.ndarray:
     """Grass at 8 % contrast on a smooth brightness ramp: the grey std passes the
-    texture check but FAST/ORB find no corners (like the Seneca NIR fields)."""
+    texture check but neither SIFT nor FAST/ORB find enough keypoints (like the Seneca
+    NIR fields)."""
     import cv2
     from skimage import data
 
@@ -170,7 +173,7 @@ def test_low_contrast_pair_is_retried_with_clahe() -> None:
     ref, cur = crop_pair(_low_contrast(), H, SIZE)
     res = register_pair(ref, cur)
     assert res.ok, res.reason
-    assert res.method.startswith("clahe+orb") and res.details["clahe"] is True
+    assert res.method.startswith(f"clahe+{RegistrationConfig().detector}") and res.details["clahe"] is True
     assert "keypoints" in res.details["first_attempt"]
     assert res.details["fine_contrast"] < RegistrationConfig().clahe_below
     assert corner_error_px(res.H_ref_from_cur, H, *SIZE) < 0.1
@@ -192,3 +195,64 @@ def test_low_contrast_unrelated_frames_fail_after_both_attempts() -> None:
     res = register_pair(ref, cur)
     assert res.status == PairStatus.FAILED
     assert "also with CLAHE" in res.reason and np.all(np.isnan(res.H_ref_from_cur))
+
+
+def test_affine_model_recovers_an_affine_motion_exactly(texture: np.ndarray) -> None:
+    # a nadir step with yaw, a slight climb and terrain-slope shear: affine, no perspective
+    A = similarity(3.0, 0.98, 30.0, -20.0, (320, 240))
+    A[0, 1] += 0.02
+    ref, cur = crop_pair(texture, A, SIZE)
+    res = register_pair(ref, cur, config=RegistrationConfig(model="affine"))
+    assert res.ok, res.reason
+    assert "+affine" in res.method
+    np.testing.assert_allclose(res.H_ref_from_cur[2], [0.0, 0.0, 1.0], atol=1e-12)
+    assert corner_error_px(res.H_ref_from_cur, A, *SIZE) < 0.1
+    assert res.details["ecc"] == "accepted"
+
+
+def test_affine_model_cannot_fit_a_strong_perspective(texture: np.ndarray) -> None:
+    # a tilted camera: the homography is recovered, the affine model is off by pixels
+    H = similarity(2.0, 1.0, 20.0, 10.0, (320, 240), (3e-4, -2e-4))
+    ref, cur = crop_pair(texture, H, SIZE)
+    full = register_pair(ref, cur, config=RegistrationConfig(ecc=False))
+    aff = register_pair(ref, cur, config=RegistrationConfig(model="affine", ecc=False))
+    assert full.ok and corner_error_px(full.H_ref_from_cur, H, *SIZE) < 0.5
+    assert not aff.usable or corner_error_px(aff.H_ref_from_cur, H, *SIZE) > 5.0
+
+
+def test_affine_model_needs_an_affine_estimator() -> None:
+    with pytest.raises(ConfigError, match="rho"):
+        RegistrationConfig(model="affine", estimator="rho")
+    assert RegistrationConfig(model="affine").hash != RegistrationConfig().hash
+
+
+def test_feature_cache_reuses_a_frame_and_misses_on_any_change(texture: np.ndarray) -> None:
+    from registration.pairwise import FEATURES, detect
+
+    ref, cur = crop_pair(texture, CASES[1], SIZE)
+    grey = np.ascontiguousarray(ref[..., 1])
+    mask = np.full(grey.shape, 255, np.uint8)
+    cfg = RegistrationConfig()
+    FEATURES.clear()
+    p1, d1 = detect(grey, mask, cfg)
+    p2, d2 = detect(grey.copy(), mask.copy(), cfg)  # equal content, other arrays: a hit
+    assert (FEATURES.hits, FEATURES.misses) == (1, 1) and p2 is p1 and d2 is d1
+    assert not p1.flags.writeable  # shared results are read-only
+    mask[:, :50] = 0
+    p3, _ = detect(grey, mask, cfg)  # another mask: a miss, and no keypoint under it
+    assert FEATURES.misses == 2 and p3[:, 0].min() >= 50 - 1
+    detect(grey, mask, RegistrationConfig(detector="orb"))  # another detector: a miss
+    assert FEATURES.misses == 3
+    size = FEATURES.size
+    try:
+        FEATURES.size = 0
+        p4, _ = detect(grey, mask, cfg)
+        assert p4 is not p3 and np.array_equal(p4, p3) and FEATURES.misses == 3
+    finally:
+        FEATURES.size = size
+    # registration results do not depend on whether the features came from the cache
+    FEATURES.clear()
+    a = register_pair(ref, cur)
+    b = register_pair(ref, cur)
+    assert FEATURES.hits >= 2
+    np.testing.assert_array_equal(a.H_ref_from_cur, b.H_ref_from_cur)

@@ -76,3 +76,28 @@ def test_seneca_bare_field_pair_registers_after_the_clahe_retry() -> None:
     assert -2000 < shift[1] < -1100 and abs(shift[0]) < 800
     off = register_pair(a, b, config=RegistrationConfig(working_max_side=1000, clahe_below=0))
     assert off.status == PairStatus.FAILED
+
+
+def test_brighton_affine_model_closes_a_low_overlap_triple_more_consistently() -> None:
+    """DJI_0019, DJI_0020, DJI_0021 (forest line, ~14 m per photo): (t, t+2) overlaps
+    ~27 % and its matches sit on the road in one corner of the strip. The gimbal holds
+    the attitude, so the exact ground motion is affine (registration.motion); the
+    homography's two extra parameters extrapolate from that corner across the strip."""
+    import dataclasses
+
+    from registration.geometry import cycle_error_overlap_px
+    from registration.motion import pair_model, read_attitude
+
+    paths = _images(BRIGHTON)[1:4]
+    imgs = [read_rgb(p) for p in paths]
+    att = [read_attitude(p) for p in paths]
+    assert pair_model(att[0], att[2], 0.5)[0] == "affine"
+    size = (imgs[0].shape[1], imgs[0].shape[0])
+    cycle = {}
+    for model in ("affine", "homography"):
+        cfg = dataclasses.replace(CFG, model=model)
+        ab, bc, ac = (register_pair(imgs[i], imgs[j], config=cfg) for i, j in ((0, 1), (1, 2), (0, 2)))
+        assert ab.ok and bc.ok and ac.usable, (ab.reason, bc.reason, ac.reason)
+        cycle[model] = cycle_error_overlap_px(ab.H_ref_from_cur, bc.H_ref_from_cur, ac.H_ref_from_cur, size, size)
+    # measured 3.7 px (affine) vs 10.1 px (homography), full-resolution px over the a-c overlap
+    assert cycle["affine"] < 0.6 * cycle["homography"], cycle

@@ -1,0 +1,94 @@
+"""Which motion model a pair of nadir frames needs: affine or a full homography.
+
+The ground seen by two pinhole views is related by the plane-induced homography
+``H = K (R - t n^T / d) K^-1`` (rotation ``R`` and translation ``t`` between the
+cameras, plane normal ``n`` at distance ``d``). When the camera keeps its attitude
+(``R`` a rotation about the optical axis only, i.e. a yaw change) and flies parallel to
+its image plane, the last row of ``R - t n^T / d`` is ``(0, 0, 1)`` whatever the plane's
+slope, so ``H`` is exactly affine. A climb (``t_z``) only adds a uniform scale for level
+ground. Perspective terms therefore come from pitch and roll changes between the frames:
+a change of ``dtheta`` radians bends a frame of half-width ``X`` (focal length
+``f ~ X`` for a 90 deg lens) by about ``dtheta X^2 / (2 f)`` px away from the best affine
+map -- 9 px over a 4000 px frame per 0.5 deg.
+
+A stabilised gimbal (DJI XMP ``GimbalPitchDegree`` about -90, ``GimbalRollDegree`` 0)
+holds the attitude to a fraction of a degree, and then the two extra homography
+parameters are not measurable: on low-overlap pairs (25 % strips over forest) they are
+fitted to parallax and noise in a corner of the overlap and extrapolate tens of pixels
+wrong across the rest of it. A body-fixed camera on a fixed-wing (senseFly eBee XMP
+``PitchAngle``/``RollAngle``) changes attitude by several degrees between photos and
+needs the homography. :func:`pair_model` decides per pair from the photos' metadata;
+frames without attitude metadata get the homography.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from registration.config import MotionModel
+
+#: bytes read from the start of a photo: XMP lives in the APP1 segments before the image data
+XMP_SCAN_BYTES = 256 * 1024
+
+_DJI_PITCH = re.compile(rb'GimbalPitchDegree\s*=\s*"([+-]?[0-9.]+)"|GimbalPitchDegree>\s*([+-]?[0-9.]+)\s*<')
+_DJI_ROLL = re.compile(rb'GimbalRollDegree\s*=\s*"([+-]?[0-9.]+)"|GimbalRollDegree>\s*([+-]?[0-9.]+)\s*<')
+_SF_PITCH = re.compile(rb'sensefly:PitchAngle\s*=\s*"([+-]?[0-9.eE+-]+)"|sensefly:PitchAngle>\s*([+-]?[0-9.eE+-]+)\s*<')
+_SF_ROLL = re.compile(rb'sensefly:RollAngle\s*=\s*"([+-]?[0-9.eE+-]+)"|sensefly:RollAngle>\s*([+-]?[0-9.eE+-]+)\s*<')
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """A photo's camera attitude relative to nadir (degrees; 0, 0 = looking straight down).
+
+    ``source``: ``dji-gimbal`` (gimbal angles in the earth frame) or ``sensefly``
+    (aircraft angles of a body-fixed nadir camera).
+    """
+
+    pitch_deg: float
+    roll_deg: float
+    source: str
+
+
+def _first_float(rx: re.Pattern[bytes], data: bytes) -> float | None:
+    m = rx.search(data)
+    if m is None:
+        return None
+    try:
+        return float(next(g for g in m.groups() if g is not None))
+    except ValueError:
+        return None
+
+
+def read_attitude(path: str | Path) -> Attitude | None:
+    """The camera attitude from a photo's XMP, or None when it carries none.
+
+    Reads only the first :data:`XMP_SCAN_BYTES` of the file (no full decode). A file that
+    cannot be read gives None: its frame then fails to load with a clear reason anyway.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(XMP_SCAN_BYTES)
+    except OSError:
+        return None
+    pitch = _first_float(_DJI_PITCH, data)
+    if pitch is not None:
+        return Attitude(pitch + 90.0, _first_float(_DJI_ROLL, data) or 0.0, "dji-gimbal")
+    pitch = _first_float(_SF_PITCH, data)
+    roll = _first_float(_SF_ROLL, data)
+    if pitch is not None and roll is not None:
+        return Attitude(pitch, roll, "sensefly")
+    return None
+
+
+def pair_model(ref: Attitude | None, cur: Attitude | None, tolerance_deg: float) -> tuple[MotionModel, str]:
+    """``("affine", why)`` when both frames report attitudes within ``tolerance_deg`` of
+    each other in pitch and roll, else ``("homography", why)``."""
+    if ref is None or cur is None:
+        return "homography", "no camera attitude in the photos' metadata"
+    d_pitch, d_roll = abs(ref.pitch_deg - cur.pitch_deg), abs(ref.roll_deg - cur.roll_deg)
+    change = f"attitude change pitch {d_pitch:.2f} deg, roll {d_roll:.2f} deg ({ref.source})"
+    if max(d_pitch, d_roll) <= tolerance_deg:
+        return "affine", f"{change} <= {tolerance_deg:g}: affine"
+    return "homography", f"{change} > {tolerance_deg:g}: homography"
