@@ -65,7 +65,7 @@ class QualityThresholds:
 class RegistrationConfig:
     """Pairwise registration: features -> ratio test -> robust homography -> ECC refinement."""
 
-    detector: Detector = field(default="sift", metadata=_help("feature detector: sift, orb or akaze. SIFT is the default: on real survey stills over forest ORB's corners land on the tree canopy and it closes 4 of 12 low-overlap (t, t+2) triples against SIFT's 12 (benchmarks/registration.py); orb is ~3x faster per pair and as accurate on planar, well-textured scenes"))
+    detector: Detector = field(default="sift", metadata=_help("feature detector: sift, orb or akaze. SIFT is the default: on real survey stills over forest ORB's corners land on the tree canopy and its low-overlap (t, t+2) pairs fail, so it closes 7 of the 12 in-line Brighton triples that SIFT closes (benchmarks/registration.py); orb is ~3x faster per pair and as accurate on planar, well-textured scenes"))
     n_features: int = field(default=5000, metadata=_help("keypoints per image (orb, sift)"))
     ratio: float = field(default=0.8, metadata=_help("Lowe ratio test threshold (best / second-best distance)"))
     working_max_side: int = field(default=1920, metadata=_help("longest image side at working resolution (0: full resolution)"))
