@@ -154,8 +154,8 @@ class SequenceConfig:
     keyframe_max_gap: int = field(default=10, metadata=_help("at most this many frames between a keyframe and a directly registered frame"))
     keyframe_max_disagreement_px: float = field(default=25.0, metadata=_help("direct and chained estimates further apart than this (full px, corner mean): the direct one is rejected as an outlier"))
     cycle_checks: bool = field(default=True, metadata=_help("register (t, t+2) where they overlap and report cycle consistency per chain"))
-    auto_motion_model: bool = field(default=True, metadata=_help("choose pair.model per pair from the photos' attitude metadata (registration.motion): affine when both frames report a camera attitude (DJI gimbal, senseFly) within attitude_tolerance_deg of each other, else homography; false: pair.model for every pair"))
-    attitude_tolerance_deg: float = field(default=0.5, metadata=_help("largest pitch or roll change between two frames (degrees) for which the affine model is used"))
+    auto_motion_model: bool = field(default=True, metadata=_help("choose pair.model per pair from the photos' attitude metadata (registration.motion): affine when both frames report a camera attitude (DJI gimbal, senseFly) within attitude_tolerance_deg of nadir and of each other, else homography; false: pair.model for every pair"))
+    attitude_tolerance_deg: float = field(default=0.5, metadata=_help("largest pitch or roll (degrees) from nadir, and largest change between two frames, for which the affine model is used"))
 
     def __post_init__(self) -> None:
         if self.max_bridge < 0:

@@ -2,14 +2,16 @@
 
 The ground seen by two pinhole views is related by the plane-induced homography
 ``H = K (R - t n^T / d) K^-1`` (rotation ``R`` and translation ``t`` between the
-cameras, plane normal ``n`` at distance ``d``). When the camera keeps its attitude
-(``R`` a rotation about the optical axis only, i.e. a yaw change) and flies parallel to
-its image plane, the last row of ``R - t n^T / d`` is ``(0, 0, 1)`` whatever the plane's
-slope, so ``H`` is exactly affine. A climb (``t_z``) only adds a uniform scale for level
-ground. Perspective terms therefore come from pitch and roll changes between the frames:
-a change of ``dtheta`` radians bends a frame of half-width ``X`` (focal length
-``f ~ X`` for a 90 deg lens) by about ``dtheta X^2 / (2 f)`` px away from the best affine
-map -- 9 px over a 4000 px frame per 0.5 deg.
+cameras in the first camera's frame, plane normal ``n`` at distance ``d``). When both
+cameras look straight down with the same attitude (``R`` a rotation about the optical
+axis only, i.e. a yaw change) and the drone flies level, ``t`` lies in the image plane,
+the last row of ``R - t n^T / d`` is ``(0, 0, 1)`` whatever the plane's slope, and ``H``
+is exactly affine; a climb only adds a uniform scale for level ground. Perspective terms
+therefore come from pitch and roll: a change of ``dtheta`` radians between the frames
+bends a frame of half-width ``X`` (focal length ``f ~ X`` for a 90 deg lens) by about
+``dtheta X^2 / (2 f)`` px away from the best affine map, 7-9 px over a 4000 px frame per
+0.5 deg; an oblique camera (tilt ``theta`` from nadir) flying a baseline ``b`` at height
+``d`` adds terms of order ``sin(theta) b / d``.
 
 A stabilised gimbal (DJI XMP ``GimbalPitchDegree`` about -90, ``GimbalRollDegree`` 0)
 holds the attitude to a fraction of a degree, and then the two extra homography
@@ -83,12 +85,15 @@ def read_attitude(path: str | Path) -> Attitude | None:
 
 
 def pair_model(ref: Attitude | None, cur: Attitude | None, tolerance_deg: float) -> tuple[MotionModel, str]:
-    """``("affine", why)`` when both frames report attitudes within ``tolerance_deg`` of
-    each other in pitch and roll, else ``("homography", why)``."""
+    """``("affine", why)`` when both frames look straight down within ``tolerance_deg``
+    (pitch and roll) and their attitudes differ by at most ``tolerance_deg``, else
+    ``("homography", why)``."""
     if ref is None or cur is None:
         return "homography", "no camera attitude in the photos' metadata"
+    tilt = max(abs(ref.pitch_deg), abs(ref.roll_deg), abs(cur.pitch_deg), abs(cur.roll_deg))
     d_pitch, d_roll = abs(ref.pitch_deg - cur.pitch_deg), abs(ref.roll_deg - cur.roll_deg)
-    change = f"attitude change pitch {d_pitch:.2f} deg, roll {d_roll:.2f} deg ({ref.source})"
-    if max(d_pitch, d_roll) <= tolerance_deg:
-        return "affine", f"{change} <= {tolerance_deg:g}: affine"
-    return "homography", f"{change} > {tolerance_deg:g}: homography"
+    what = (f"attitude change pitch {d_pitch:.2f} deg, roll {d_roll:.2f} deg, largest tilt from nadir "
+            f"{tilt:.2f} deg ({ref.source})")
+    if max(d_pitch, d_roll, tilt) <= tolerance_deg:
+        return "affine", f"{what} <= {tolerance_deg:g}: affine"
+    return "homography", f"{what} > {tolerance_deg:g}: homography"

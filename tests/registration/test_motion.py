@@ -53,6 +53,11 @@ def test_pair_model_from_attitudes() -> None:
     assert model == "affine" and "pitch 0.10 deg" in why
     model, why = pair_model(Attitude(0.7, -3.4, "sensefly"), Attitude(8.7, -2.1, "sensefly"), 0.5)
     assert model == "homography" and "pitch 8.00 deg" in why and "> 0.5" in why
+    # the same oblique attitude in both frames: level flight moves the camera out of its
+    # image plane, so the homography has perspective terms
+    oblique = Attitude(30.0, 0.0, "dji-gimbal")
+    model, why = pair_model(oblique, oblique, 0.5)
+    assert model == "homography" and "tilt from nadir 30.00 deg" in why
     assert pair_model(gimbal, None, 0.5)[0] == "homography"
     assert pair_model(None, None, 0.5) == ("homography", "no camera attitude in the photos' metadata")
 
@@ -60,7 +65,7 @@ def test_pair_model_from_attitudes() -> None:
 def test_sequence_chooses_the_model_per_pair(texture: np.ndarray) -> None:
     ids, imgs, _ = make_sequence(texture, 4)
     att = {ids[0]: Attitude(0.0, 0.0, "dji-gimbal"), ids[1]: Attitude(0.1, 0.0, "dji-gimbal"),
-           ids[2]: Attitude(4.0, 1.0, "dji-gimbal")}  # ids[3]: no metadata
+           ids[2]: Attitude(0.3, 4.0, "dji-gimbal")}  # ids[3]: no metadata
     cfg = SequenceConfig(keyframes=False, cycle_checks=False)
     reg = register_sequence(ids, imgs.__getitem__, config=cfg, attitude=att.get)
     links = reg.consecutive()
