@@ -4,9 +4,10 @@ Sections (all figures are medians unless stated):
 
 1. ``synthetic_pairs``: textures from ``skimage.data`` warped by known random homographies
    (seeded) at 1920x1080 and 3840x2160: time per pair and mean corner error (px) for
-   ours (SIFT + ratio + USAC_MAGSAC + guided matching + ECC), the same with ORB, ours
-   without ECC, plain ORB + USAC_MAGSAC and plain SIFT + USAC_MAGSAC, all at the default
-   working resolution (longest side 1920, so 4K runs at half resolution).
+   ours (SIFT + exact torch 2-NN + ratio + USAC_MAGSAC + guided matching + ECC), the
+   same with ORB, ours without ECC, plain ORB + USAC_MAGSAC and plain SIFT + USAC_MAGSAC
+   (cv2.BFMatcher), all at the default working resolution (longest side 1920, so 4K
+   runs at half resolution).
 2. ``sample_flight``: a generated synthetic flight: median corner error of consecutive
    pairs against ground truth, and the executed-track ADE over a 30-frame chain
    (ugv.csv positions carried back into frame 0) with keyframes (ours) and with
@@ -63,9 +64,9 @@ METHODS: dict[str, RegistrationConfig] = {
     "ours_orb": dataclasses.replace(OURS, detector="orb"),
     "ours_no_ecc": dataclasses.replace(OURS, ecc=False),
     "plain_orb_magsac": dataclasses.replace(OURS, detector="orb", ecc=False, guided_matching=False,
-                                            clahe_below=0.0),
+                                            clahe_below=0.0, matcher="opencv"),
     "plain_sift_magsac": dataclasses.replace(OURS, detector="sift", ecc=False, guided_matching=False,
-                                             clahe_below=0.0),
+                                             clahe_below=0.0, matcher="opencv"),
 }
 #: real-data methods whose motion model is chosen per pair from the photos' attitude
 #: metadata, as ``udav register`` does (registration.motion); the others use their own

@@ -19,6 +19,7 @@ from scenes.io import stable_hash, to_jsonable
 
 Detector = Literal["orb", "sift", "akaze"]
 Estimator = Literal["magsac", "ransac", "rho"]
+Matcher = Literal["torch", "opencv"]
 MotionModel = Literal["homography", "affine"]
 
 
@@ -67,6 +68,7 @@ class RegistrationConfig:
 
     detector: Detector = field(default="sift", metadata=_help("feature detector: sift, orb or akaze. SIFT is the default: on real survey stills over forest ORB's corners land on the tree canopy and its low-overlap (t, t+2) pairs fail, so it closes 7 of the 12 in-line Brighton triples that SIFT closes (benchmarks/registration.py); orb is ~3x faster per pair and as accurate on planar, well-textured scenes"))
     n_features: int = field(default=5000, metadata=_help("keypoints per image (orb, sift)"))
+    matcher: Matcher = field(default="torch", metadata=_help("exact 2-NN of float descriptors (SIFT): torch (cdist + topk, ~3x faster than OpenCV on 2 cores, same neighbours) or opencv (cv2.BFMatcher); binary descriptors always use cv2.BFMatcher"))
     ratio: float = field(default=0.8, metadata=_help("Lowe ratio test threshold (best / second-best distance)"))
     working_max_side: int = field(default=1920, metadata=_help("longest image side at working resolution (0: full resolution)"))
     border_frac: float = field(default=0.02, metadata=_help("band at the image border excluded from features (fraction of each side)"))

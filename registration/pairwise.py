@@ -307,28 +307,67 @@ def detect(grey: NDArray[np.uint8], mask: NDArray[np.uint8], config: Registratio
     return FEATURES.get(grey, mask, (config.detector, n), compute)
 
 
+#: rows of current descriptors per distance block in :func:`knn2` (2048 x 5000 floats: 40 MB)
+KNN_CHUNK = 2048
+
+
+def _have_torch() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("torch") is not None
+
+
+def knn2(desc_cur: NDArray[Any], desc_ref: NDArray[Any], config: RegistrationConfig
+         ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Exact two nearest reference descriptors of every current one: distances and
+    indices, both (N, 2); a missing second neighbour has distance inf.
+
+    Binary descriptors (ORB, AKAZE): ``cv2.BFMatcher`` with the Hamming norm. Float
+    descriptors (SIFT) with ``matcher: torch``: ``torch.cdist`` + ``topk`` in chunks of
+    rows -- the same neighbours as ``cv2.BFMatcher(NORM_L2)``, about 3x faster on two
+    cores, because the distances are one matrix product; ``matcher: opencv`` (or no
+    torch) uses ``cv2.BFMatcher``.
+    """
+    n_cur, n_ref = len(desc_cur), len(desc_ref)
+    dist = np.full((n_cur, 2), np.inf)
+    idx = np.full((n_cur, 2), -1, dtype=np.int64)
+    if n_cur == 0 or n_ref == 0:
+        return dist, idx
+    if desc_cur.dtype != np.uint8 and config.matcher == "torch" and _have_torch():
+        import torch
+
+        k = min(2, n_ref)
+        # copies: cached descriptors are read-only, which torch.from_numpy warns about
+        ref_t = torch.from_numpy(np.array(desc_ref, dtype=np.float32))
+        cur_all = np.array(desc_cur, dtype=np.float32)
+        with torch.no_grad():
+            for lo in range(0, n_cur, KNN_CHUNK):  # <= KNN_CHUNK x n_ref distances at a time
+                d_t, i_t = torch.topk(torch.cdist(torch.from_numpy(cur_all[lo:lo + KNN_CHUNK]), ref_t), k,
+                                      dim=1, largest=False)
+                dist[lo:lo + KNN_CHUNK, :k] = d_t.double().numpy()
+                idx[lo:lo + KNN_CHUNK, :k] = i_t.numpy()
+        return dist, idx
+    _, norm = _detector(config)
+    for q, pair in enumerate(cv2.BFMatcher(norm).knnMatch(desc_cur, desc_ref, k=2)):
+        for c, m in enumerate(pair[:2]):
+            dist[q, c], idx[q, c] = m.distance, m.trainIdx
+    return dist, idx
+
+
 def match(desc_ref: NDArray[Any], desc_cur: NDArray[Any], config: RegistrationConfig
           ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Indices (M,) into ref and cur keypoints of matches passing the ratio test.
 
-    Brute-force 2-NN from cur to ref; a ref keypoint claimed by several cur keypoints
-    keeps only its best match (one-to-one).
+    Exact 2-NN from cur to ref (:func:`knn2`); a ref keypoint claimed by several cur
+    keypoints keeps only its best match (one-to-one). Sorted by ref index.
     """
-    _, norm = _detector(config)
-    matcher = cv2.BFMatcher(norm)
-    knn = matcher.knnMatch(desc_cur, desc_ref, k=2)
-    best: dict[int, tuple[float, int]] = {}
-    for pair in knn:
-        if len(pair) < 2:
-            continue
-        m, n = pair
-        if m.distance < config.ratio * n.distance:
-            prev = best.get(m.trainIdx)
-            if prev is None or m.distance < prev[0]:
-                best[m.trainIdx] = (m.distance, m.queryIdx)
-    ref_idx = np.array(sorted(best), dtype=np.int64)
-    cur_idx = np.array([best[i][1] for i in ref_idx], dtype=np.int64)
-    return ref_idx, cur_idx
+    dist, idx = knn2(desc_cur, desc_ref, config)
+    q = np.flatnonzero(np.isfinite(dist[:, 1]) & (dist[:, 0] < config.ratio * dist[:, 1]))
+    t, d = idx[q, 0], dist[q, 0]
+    order = np.lexsort((q, d, t))  # by ref index, then distance, then the earlier cur keypoint
+    t, q = t[order], q[order]
+    first = np.r_[True, t[1:] != t[:-1]] if len(t) else np.zeros(0, bool)
+    return t[first].astype(np.int64), q[first].astype(np.int64)
 
 
 def guided_match(p_ref: NDArray[np.float32], d_ref: NDArray[Any], p_cur: NDArray[np.float32],

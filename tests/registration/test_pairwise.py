@@ -256,3 +256,27 @@ def test_feature_cache_reuses_a_frame_and_misses_on_any_change(texture: np.ndarr
     b = register_pair(ref, cur)
     assert FEATURES.hits >= 2
     np.testing.assert_array_equal(a.H_ref_from_cur, b.H_ref_from_cur)
+
+
+def test_torch_and_opencv_matchers_give_the_same_matches(texture: np.ndarray, monkeypatch) -> None:
+    import registration.pairwise as pw
+
+    ref, cur = crop_pair(texture, CASES[2], SIZE)
+    mask = np.full(SIZE[::-1], 255, np.uint8)
+    torch_cfg, cv_cfg = RegistrationConfig(matcher="torch"), RegistrationConfig(matcher="opencv")
+    p_ref, d_ref = pw.detect(np.ascontiguousarray(ref[..., 0]), mask, torch_cfg)
+    p_cur, d_cur = pw.detect(np.ascontiguousarray(cur[..., 0]), mask, torch_cfg)
+    assert d_ref is not None and d_cur is not None and d_ref.dtype == np.float32 and len(d_cur) > 1000
+    monkeypatch.setattr(pw, "KNN_CHUNK", 300)  # several distance blocks
+    a, b = pw.match(d_ref, d_cur, torch_cfg), pw.match(d_ref, d_cur, cv_cfg)
+    assert len(a[0]) > 100
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    dt, it = pw.knn2(d_cur, d_ref, torch_cfg)
+    do, io = pw.knn2(d_cur, d_ref, cv_cfg)
+    np.testing.assert_array_equal(it[:, 0], io[:, 0])
+    np.testing.assert_allclose(dt, do, rtol=1e-4, atol=1e-3)
+    # one reference descriptor: no second neighbour, so no match passes the ratio test
+    d1, i1 = pw.knn2(d_cur, d_ref[:1], torch_cfg)
+    assert np.all(np.isinf(d1[:, 1])) and np.all(i1[:, 0] == 0)
+    assert len(pw.match(d_ref[:1], d_cur, torch_cfg)[0]) == 0
