@@ -26,9 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "max_bridge, keyframes, ...)")
     parser.add_argument("--detector", choices=["orb", "sift", "akaze"], default=None, help="feature detector")
     parser.add_argument("--model", choices=["auto", "homography", "affine"], default=None,
-                        help="motion model per pair; auto (default): affine where both photos report the same "
-                        "camera attitude (stabilised gimbal, DJI/senseFly XMP) within attitude_tolerance_deg, "
-                        "else homography")
+                        help="motion model per pair; auto (default): affine where both photos' XMP (DJI gimbal, "
+                        "senseFly) reports a camera looking straight down, within attitude_tolerance_deg of nadir "
+                        "and of each other, else homography")
     parser.add_argument("--working-max-side", type=int, default=None, help="longest side at working resolution")
     parser.add_argument("--no-ecc", action="store_true", help="skip the ECC refinement")
     parser.add_argument("--no-keyframes", action="store_true", help="no direct keyframe links (drift control)")
