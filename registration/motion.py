@@ -31,13 +31,18 @@ from pathlib import Path
 
 from registration.config import MotionModel
 
-#: bytes read from the start of a photo: XMP lives in the APP1 segments before the image data
-XMP_SCAN_BYTES = 256 * 1024
 
-_DJI_PITCH = re.compile(rb'GimbalPitchDegree\s*=\s*"([+-]?[0-9.]+)"|GimbalPitchDegree>\s*([+-]?[0-9.]+)\s*<')
-_DJI_ROLL = re.compile(rb'GimbalRollDegree\s*=\s*"([+-]?[0-9.]+)"|GimbalRollDegree>\s*([+-]?[0-9.]+)\s*<')
-_SF_PITCH = re.compile(rb'sensefly:PitchAngle\s*=\s*"([+-]?[0-9.eE+-]+)"|sensefly:PitchAngle>\s*([+-]?[0-9.eE+-]+)\s*<')
-_SF_ROLL = re.compile(rb'sensefly:RollAngle\s*=\s*"([+-]?[0-9.eE+-]+)"|sensefly:RollAngle>\s*([+-]?[0-9.eE+-]+)\s*<')
+def _xmp_number(name: bytes) -> re.Pattern[bytes]:
+    """A number stored in XMP either as an attribute (``name="-89.90"``) or as an element
+    (``<name>-89.90</name>``)."""
+    num = rb"([+-]?[0-9.]+(?:[eE][+-]?[0-9]+)?)"
+    return re.compile(re.escape(name) + rb'\s*=\s*"' + num + rb'"|' + re.escape(name) + rb">\s*" + num + rb"\s*<")
+
+
+_DJI_PITCH = _xmp_number(b"GimbalPitchDegree")
+_DJI_ROLL = _xmp_number(b"GimbalRollDegree")
+_SF_PITCH = _xmp_number(b"sensefly:PitchAngle")
+_SF_ROLL = _xmp_number(b"sensefly:RollAngle")
 
 
 @dataclass(frozen=True)
@@ -66,13 +71,20 @@ def _first_float(rx: re.Pattern[bytes], data: bytes) -> float | None:
 def read_attitude(path: str | Path) -> Attitude | None:
     """The camera attitude from a photo's XMP, or None when it carries none.
 
-    Reads only the first :data:`XMP_SCAN_BYTES` of the file (no full decode). A file that
-    cannot be read gives None: its frame then fails to load with a clear reason anyway.
+    The XMP packet comes from Pillow (``Image.info["xmp"]``, read from the headers without
+    decoding the image). A file that cannot be read gives None: its frame then fails to
+    load with a clear reason anyway.
     """
+    from PIL import Image
+
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(XMP_SCAN_BYTES)
+        with Image.open(path) as im:
+            data = im.info.get("xmp")
     except OSError:
+        return None
+    if isinstance(data, str):
+        data = data.encode()
+    if not isinstance(data, bytes):
         return None
     pitch = _first_float(_DJI_PITCH, data)
     if pitch is not None:

@@ -26,6 +26,7 @@ Pipeline (all steps OpenCV):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import time
 from collections import OrderedDict
@@ -311,6 +312,7 @@ def detect(grey: NDArray[np.uint8], mask: NDArray[np.uint8], config: Registratio
 KNN_CHUNK = 2048
 
 
+@functools.cache
 def _have_torch() -> bool:
     import importlib.util
 
