@@ -43,6 +43,7 @@ from scenes.coords import xy_to_rc
 from scenes.errors import ConfigError, DataFormatError
 from scenes.frames import PlanningQuery
 from scenes.io import stable_hash, to_jsonable
+from scenes.methods import GRID_ASTAR, check_family
 from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 
 ProbSource = Callable[[PlanningQuery], NDArray[np.floating]] | Mapping[str, NDArray[np.floating]]
@@ -98,26 +99,44 @@ class StochasticAStarSampler:
 
     Args:
         probs: frame id -> (C, H, W) class probabilities, or a callable query -> probabilities
-            (e.g. the segmentation model's softmax); C = ``len(cost_config.classes)``.
+            (e.g. reading the segmentation model's softmax); C = ``len(cost_config.classes)``.
         cost_config: class-cost table, clearance and soft-cost settings.
         config: sampler settings.
         gsd_m: metres per pixel (needed when the clearance radii are in metres).
+        digest: query -> hash of the probabilities it plans on (e.g. the NPZ file's hash).
+            Required with a callable source; for a mapping the arrays themselves are hashed.
+        name: method family of the records (``astar``: ``astar_medoid_k5``, ...).
     """
 
-    name = "astar-stochastic"
-
     def __init__(self, probs: ProbSource, cost_config: CostConfig | None = None,
-                 config: StochasticConfig | None = None, *, gsd_m: float | None = None) -> None:
+                 config: StochasticConfig | None = None, *, gsd_m: float | None = None,
+                 digest: Callable[[PlanningQuery], str] | None = None, name: str = GRID_ASTAR) -> None:
+        if callable(probs) and digest is None:
+            raise TypeError("a callable probability source needs digest= (query -> hash of the "
+                            "probabilities it returns), so that records carry their provenance")
         self._probs = probs
         self.cost_config = cost_config or CostConfig()
         self.config = config or StochasticConfig()
         self.gsd_m = gsd_m
+        self.name = check_family(name)
+        self._digest = digest
+        self._array_digests: dict[str, str] = {}
         self._cache: dict[str, tuple[NDArray[np.float64], NDArray[np.float32]]] = {}
+        self.settings_hash = stable_hash("stochastic-astar", to_jsonable(self.config),
+                                         self.cost_config.table_hash(), self.gsd_m)
 
-    @property
-    def producer_hash(self) -> str:
-        return stable_hash("stochastic-astar", to_jsonable(self.config),
-                           self.cost_config.table_hash(), self.gsd_m)
+    def fingerprint(self, query: PlanningQuery) -> str:
+        """Settings, cost table (with clearance), gsd and the digest of the query's probabilities."""
+        if self._digest is not None:
+            src = self._digest(query)
+        else:
+            assert not callable(self._probs)
+            key = query.frame_id
+            if key not in self._array_digests:
+                arr = self._probs.get(key)
+                self._array_digests[key] = "missing" if arr is None else stable_hash(np.asarray(arr))
+            src = self._array_digests[key]
+        return stable_hash(self.settings_hash, src)
 
     # ------------------------------------------------------------------ maps
     def _frame(self, query: PlanningQuery) -> tuple[NDArray[np.float64], NDArray[np.float32]]:
@@ -197,7 +216,7 @@ class StochasticAStarSampler:
         return SampleBatch(tuple(attempts), time.perf_counter() - t0, seed,
                            {"sampler": self.name, "mode": self.config.mode,
                             "stage": "initial" if stage == 0 else "reconsider",
-                            "region_box_rc": box, "producer_hash": self.producer_hash})
+                            "region_box_rc": box, "settings_hash": self.settings_hash})
 
     def sample(self, query: PlanningQuery, k: int, seed: int) -> SampleBatch:
         """K independent plans on K sampled cost maps."""

@@ -30,7 +30,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from baselines.astar import path_cost, plan, warmup  # noqa: E402
+from baselines.astar import path_cost, plan  # noqa: E402
+from baselines.astar_batch import warmup  # noqa: E402
 from scenes.io import write_json  # noqa: E402
 from scenes.manifest import package_versions  # noqa: E402
 

@@ -55,9 +55,9 @@ def read_probs_npz(path: str | Path, classes: tuple[str, ...]) -> np.ndarray:
 
 
 def read_mask_png(path: str | Path) -> np.ndarray:
-    import cv2
+    from scenes.images import imread_unchanged
 
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    m = imread_unchanged(path)
     if m is None or m.ndim != 2:
         raise DataFormatError("not a single-channel class-id image.", path=path,
                               fix="write (H, W) uint8 class ids as PNG")

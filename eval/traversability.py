@@ -36,7 +36,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
@@ -49,6 +48,7 @@ from eval.metrics import DEFAULT_M, densify_batch, resample_batch, score_batch
 from eval.scoring import ScoredRun
 from scenes.coords import inside_image, xy_to_rc
 from scenes.errors import ConfigError, DataFormatError, MissingFileError
+from scenes.images import imread_unchanged
 
 TRAV_COLUMNS: tuple[str, ...] = (
     "collision_frac", "first_collision_px", "min_clearance_px", "mean_clearance_px", "min_clearance_m",
@@ -326,7 +326,7 @@ def read_mask(path: str | Path) -> NDArray[np.uint8]:
     if path.suffix == ".npy":
         arr = np.load(path, allow_pickle=False)
     else:
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        arr = imread_unchanged(path)
         if arr is None:
             raise DataFormatError("not a readable image.", path=path)
     if arr.ndim != 2:

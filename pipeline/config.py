@@ -39,9 +39,17 @@ class FlightEntry:
 
 @dataclass(frozen=True)
 class SplitConfig:
+    """The paper's block split of the annotated frames (its seed is ``seeds.split``)."""
+
     block_size: int = 10
-    seed: int = 0
     val_fraction: float = 0.0
+    seed: int | None = None
+    """Not used: kept only to point old configs at ``seeds.split``."""
+
+    def __post_init__(self) -> None:
+        if self.seed is not None:
+            raise ConfigError(f"split.seed ({self.seed}) is not read; the split's seed is seeds.split.",
+                              key="split.seed", fix=f"remove it and set seeds: {{split: {self.seed}}}")
 
 
 @dataclass(frozen=True)

@@ -1,86 +1,71 @@
 """`udav run`: the whole comparison on one or more flights, as resumable stages.
 
-Stages (each writes ``RUN/<stage>/``; see :mod:`pipeline.stages` for skip/redo rules):
+Stages (each writes ``RUN/<stage>/``; :mod:`pipeline.layout` names every path, and
+:mod:`pipeline.stages` the skip/redo rules). Each stage declares below, once, the config
+keys and the stages it reads; its key chains theirs.
 
-1. ``data``        flights (generated when synthetic), block split, test queries, PathGuide references
-2. ``register``    consecutive-frame homographies per flight (`registration`)
-3. ``tracks``      executed UGV tracks of the test queries' forward routes (kind "executed")
-4. ``segment``     SegFormer training on the non-test frames, prediction on the test frames
-5. ``costmap``     cost maps with clearance from the predicted class probabilities
-6. ``plan_astar``  human PathGuides and SegFormer + A* (one record per query and method)
-7. ``plan_cudav``  classical UDAV: stochastic A* samples -> medoid -> uncertainty -> reconsideration
-8. ``plan_vlm``    Qwen2.5-VL deterministic / medoid / UDAV (only with a VLM backend)
-9. ``score``       every prediction against PathGuides and against executed tracks
-10. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
+1. ``data``        flights (generated when synthetic), ``flights.json``
+2. ``split``       block split, test queries, PathGuide references
+3. ``register``    consecutive-frame homographies per flight (`registration`)
+4. ``tracks``      executed UGV tracks of the test queries' forward routes (kind "executed")
+5. ``segment``     SegFormer training on the non-test frames, prediction on the test frames
+6. ``costmap``     cost maps with clearance from the predicted class probabilities (or labels)
+7. ``plan_astar``  human PathGuides and SegFormer + A* (one record per query and method)
+8. ``plan_cudav``  classical UDAV: stochastic A* samples -> medoid -> uncertainty -> reconsideration
+9. ``plan_vlm``    Qwen2.5-VL deterministic / medoid / UDAV (only with a VLM backend)
+10. ``score``      every prediction against PathGuides and against executed tracks
+11. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pipeline.config import RunConfig
-from pipeline.stages import Stage, StageOutcome, run_stages
+from pipeline.layout import RunLayout
+from pipeline.stages import WHOLE, Stage, StageContext, StageOutcome, outcomes_json, run_stages
 from scenes.errors import ConfigError, DataFormatError
 from scenes.frames import PlanningQuery
-from scenes.io import read_json, to_jsonable, write_json
+from scenes.io import file_hash, stable_hash, to_jsonable, write_json
+from scenes.locks import output_lock
 from scenes.manifest import build_manifest
-
-HUMAN = "human"
-ASTAR = "astar"
-CUDAV_NAME = "astar"  # sampler name of the stochastic A* sampler: "astar_medoid_k5", ...
-CUDAV_PREFIX = "astar_udav"
+from scenes.methods import GRID_ASTAR, Method
 
 
-def _flight_dirs(run_dir: Path) -> dict[str, Path]:
-    data = read_json(run_dir / "data" / "flights.json")
-    return {k: Path(v) for k, v in data["flights"].items()}
+def _queries(ctx: StageContext) -> tuple[dict[str, Any], list[PlanningQuery]]:
+    flights = ctx.read("data").flights()
+    return flights, ctx.read("split").test_queries(flights)
 
 
-def _splits(run_dir: Path) -> dict[str, dict[str, str]]:
-    return read_json(run_dir / "data" / "splits.json")
-
-
-def flights_of(run_dir: Path) -> dict[str, Any]:
-    """name -> :class:`scenes.flight.FlightData` of the run's flights (read once per stage)."""
-    from scenes.flight import read_flight
-
-    return {name: read_flight(root) for name, root in _flight_dirs(run_dir).items()}
-
-
-def test_queries(run_dir: Path, flights: dict[str, Any] | None = None) -> list[PlanningQuery]:
-    """The planning queries of every flight's test split (all PathGuide indices)."""
-    splits = _splits(run_dir)
-    out: list[PlanningQuery] = []
-    for name, fd in (flights if flights is not None else flights_of(run_dir)).items():
-        out += [q for q in fd.queries(splits[name]) if q.split == "test"]
+def _by_flight(queries: list[PlanningQuery]) -> dict[str, list[PlanningQuery]]:
+    out: dict[str, list[PlanningQuery]] = {}
+    for q in queries:
+        out.setdefault(q.flight, []).append(q)
     return out
 
 
-# ----------------------------------------------------------------------------- stages
-def stage_data(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+# ----------------------------------------------------------------------------- data, split
+def stage_data(ctx: StageContext) -> dict[str, Any]:
+    from scenes.config import from_dict
     from scenes.flight import read_flight
-    from scenes.records import write_references
-    from scenes.split import block_split
     from scenes.synthetic import SyntheticConfig, generate_flight
 
     flights: dict[str, str] = {}
-    splits: dict[str, dict[str, str]] = {}
-    refs = []
     summary: dict[str, Any] = {}
-    for fl in cfg.flights:
+    for fl in ctx.cfg.flights:
         assert fl.name is not None
         if fl.synthetic is not None:
-            from scenes.config import from_dict
-
             base = (SyntheticConfig.tiny(seed=fl.synthetic.seed) if fl.synthetic.tiny
                     else SyntheticConfig(seed=fl.synthetic.seed))
             opts = {**dataclasses.asdict(base), **fl.synthetic.options, "name": fl.name}
             scfg = from_dict(SyntheticConfig, opts, prefix=f"flights.{fl.name}.synthetic.options.")
-            root = generate_flight(out / "flights" / fl.name, scfg, progress=True)
+            root = generate_flight(ctx.out.synthetic_dir(fl.name), scfg, progress=True)
         else:
             assert fl.path is not None
             root = fl.path
@@ -89,336 +74,377 @@ def stage_data(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
             raise ConfigError(f"flight folder {root} is named {fd.name!r} in flight.json but "
                               f"{fl.name!r} in the run config.", key="flights.name",
                               fix=f"set name: {fd.name} (query ids use the flight.json name)")
-        annotated = [f for f in fd.frame_ids if f in fd.pathguides]
-        if len(annotated) < 2:
-            raise DataFormatError(f"flight {fl.name!r} has {len(annotated)} frame(s) with PathGuides; "
-                                  "at least 2 are needed for a train/test split.", path=root,
-                                  fix="annotate more frames in pathguides.json")
-        split = block_split(annotated, n_test=fl.n_test_frames,
-                            test_fraction=None if fl.n_test_frames is not None else fl.test_fraction,
-                            block_size=cfg.split.block_size, seed=cfg.seeds.split,
-                            val_fraction=cfg.split.val_fraction)
         flights[fl.name] = str(root)
-        splits[fl.name] = split
-        qs = [q for q in fd.queries(split) if q.split == "test"]
-        test_ids = {q.query_id for q in qs}
-        refs += [r for r in fd.references() if r.query_id in test_ids]
-        n_test = sum(1 for v in split.values() if v == "test")
-        summary[fl.name] = {"frames": len(fd.frame_ids), "annotated": len(annotated),
-                            "test_frames": n_test, "test_queries": len(qs)}
-    write_json(out / "flights.json", {"flights": flights})
-    write_json(out / "splits.json", splits)
-    write_references(out / "references_pathguide.jsonl", refs)
+        summary[fl.name] = {"frames": len(fd.frame_ids),
+                            "annotated": sum(1 for f in fd.frame_ids if f in fd.pathguides)}
+    write_json(ctx.out.flights_json, {"flights": flights})
     return summary
 
 
-def stage_register(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+def flight_signatures(cfg: RunConfig) -> list[Any]:
+    """What the data stage reads outside the run folder: (path, size, mtime) of every file of
+    each real flight, so editing a flight's labels or frames changes every stage's key."""
+    out: list[Any] = []
+    for fl in cfg.flights:
+        if fl.path is None:
+            continue
+        files = []
+        for dirpath, _dirs, names in os.walk(fl.path, followlinks=True):
+            for n in names:
+                p = Path(dirpath) / n
+                try:
+                    st = p.stat()
+                except OSError:
+                    continue
+                files.append((str(p.relative_to(fl.path)), st.st_size, st.st_mtime_ns))
+        out.append([str(fl.path), sorted(files)])
+    return out
+
+
+def stage_split(ctx: StageContext) -> dict[str, Any]:
+    from scenes.records import write_references
+    from scenes.split import block_split
+
+    flights = ctx.read("data").flights()
+    entries = {fl.name: fl for fl in ctx.cfg.flights}
+    splits: dict[str, dict[str, str]] = {}
+    refs = []
+    summary: dict[str, Any] = {}
+    for name, fd in flights.items():
+        fl = entries[name]
+        annotated = [f for f in fd.frame_ids if f in fd.pathguides]
+        if len(annotated) < 2:
+            raise DataFormatError(f"flight {name!r} has {len(annotated)} frame(s) with PathGuides; "
+                                  "at least 2 are needed for a train/test split.", path=fd.root,
+                                  fix="annotate more frames in pathguides.json")
+        split = block_split(annotated, n_test=fl.n_test_frames,
+                            test_fraction=None if fl.n_test_frames is not None else fl.test_fraction,
+                            block_size=ctx.cfg.split.block_size, seed=ctx.cfg.seeds.split,
+                            val_fraction=ctx.cfg.split.val_fraction)
+        splits[name] = split
+        qs = [q for q in fd.queries(split) if q.split == "test"]
+        ids = {q.query_id for q in qs}
+        refs += [r for r in fd.references() if r.query_id in ids]
+        summary[name] = {"test_frames": sum(1 for v in split.values() if v == "test"),
+                         "val_frames": sum(1 for v in split.values() if v == "val"),
+                         "test_queries": len(qs)}
+    write_json(ctx.out.splits_json, splits)
+    write_references(ctx.out.references, refs)
+    return summary
+
+
+# ----------------------------------------------------------------------------- register, tracks
+def stage_register(ctx: StageContext) -> dict[str, Any]:
     from registration.config import SequenceConfig
     from registration.stage import describe, register_folder
     from scenes.config import from_dict
 
-    scfg = from_dict(SequenceConfig, cfg.registration, prefix="registration.")
+    scfg = from_dict(SequenceConfig, ctx.cfg.registration, prefix="registration.")
     summary: dict[str, Any] = {}
-    for name, root in _flight_dirs(run_dir).items():
-        reg, _ = register_folder(root, out / name, scfg, progress=True)
+    for name, root in ctx.read("data").flight_dirs().items():
+        reg, _ = register_folder(root, ctx.out.flight_dir(name), scfg, progress=True)
         summary[name] = {"lines": describe(reg), **to_jsonable(reg.to_json()["summary"])}
     return summary
 
 
-def stage_tracks(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+def stage_tracks(ctx: StageContext) -> dict[str, Any]:
     from registration.stage import tracks_for
     from scenes.records import read_references, write_references
 
-    test_ids = {q.query_id for q in test_queries(run_dir) if q.index == 1}
+    data, reg = ctx.read("data"), ctx.read("register")
+    _, queries = _queries(ctx)
+    test_ids = {q.query_id for q in queries if q.index == 1}
     all_refs = []
     summary: dict[str, Any] = {}
-    for name, root in _flight_dirs(run_dir).items():
-        results, path = tracks_for(root, run_dir / "register" / name, root, out / f"{name}.jsonl", index=1)
+    for name, root in data.flight_dirs().items():
+        results, path = tracks_for(root, reg.flight_dir(name), root, ctx.out.flight_file(name), index=1)
         refs = [r for r in read_references(path) if r.query_id in test_ids]
         all_refs += refs
-        statuses: dict[str, int] = {}
-        for q, t in results:
-            if q.query_id in test_ids:
-                statuses[str(t.status)] = statuses.get(str(t.status), 0) + 1
-        summary[name] = {"test_tracks": len(refs), "status": statuses}
+        statuses = Counter(str(t.status) for q, t in results if q.query_id in test_ids)
+        summary[name] = {"test_tracks": len(refs), "status": dict(statuses)}
     if not all_refs:
         raise DataFormatError("no executed track could be recovered for any test query.",
                               fix="check ugv.csv / the LabelMe 'ugv' shapes and the registration")
-    write_references(out / "references_executed.jsonl", all_refs)
+    write_references(ctx.out.references, all_refs)
     return summary
 
 
-def _segmentation_config(cfg: RunConfig, run_dir: Path, out: Path) -> Any:
+# ----------------------------------------------------------------------------- segment, costmap
+def _segmentation_config(ctx: StageContext) -> Any:
     from baselines.segmentation.config import FlightSpec, config_from_mapping
 
+    cfg = ctx.cfg
     seg = config_from_mapping(dict(cfg.segmentation.config), path=None)
-    splits = _splits(run_dir)
+    splits = ctx.read("split").splits()
     specs = []
-    for name, root in _flight_dirs(run_dir).items():
+    for name, root in ctx.read("data").flight_dirs().items():
         test = tuple(f for f, s in splits[name].items() if s == "test")
         val = tuple(f for f, s in splits[name].items() if s == "val")
         specs.append(FlightSpec(path=root, test_frames=test, val_frames=val or None))
     classes = cfg.classes if cfg.classes is not None else seg.data.classes
     data = dataclasses.replace(seg.data, flights=tuple(specs), classes=classes)
     train = dataclasses.replace(seg.train, seed=cfg.seeds.segmentation)
-    return dataclasses.replace(seg, out_dir=out / "model", data=data, train=train)
+    return dataclasses.replace(seg, out_dir=ctx.out.model_dir, data=data, train=train)
 
 
-def stage_segment(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+def stage_segment(ctx: StageContext) -> dict[str, Any]:
     from baselines.segmentation.checkpoint import load_segmenter
     from baselines.segmentation.infer import predict_images
     from baselines.segmentation.train import train_segmentation
 
-    seg_cfg = _segmentation_config(cfg, run_dir, out)
+    seg_cfg = _segmentation_config(ctx)
     result, test_metrics = train_segmentation(seg_cfg, resume=True)
     loaded = load_segmenter(result.run_dir, "best")
-    flights = flights_of(run_dir)
-    needed = sorted({(q.flight, q.frame_id) for q in test_queries(run_dir, flights)})
+    flights, queries = _queries(ctx)
+    needed = sorted({(q.flight, q.frame_id) for q in queries})
     for name, fd in flights.items():
         items = [(fid, fd.sequence.frame(fid).load_rgb()) for fl, fid in needed if fl == name]
-        predict_images(loaded.model, items, out / "pred" / name, loaded.class_map, loaded.infer,
-                       window=loaded.crop_size, producer={"checkpoint": str(loaded.path)}, progress=True)
+        predict_images(loaded.model, items, ctx.out.pred_dir(name), loaded.class_map, loaded.infer,
+                       window=loaded.crop_size,
+                       producer={"checkpoint": str(Path(loaded.path).relative_to(ctx.dir))}, progress=True)
     summary = {"test_metrics": test_metrics, "best_epoch": result.best_epoch,
                "best_val_miou": result.best_val_miou, "epochs": result.epochs_done,
                "weights_init": to_jsonable(getattr(result, "weights_init", None))}
-    write_json(out / "segmentation_summary.json", summary)
+    write_json(ctx.out.summary_json, summary)
     return {"test_miou": None if test_metrics is None else test_metrics.get("miou"),
             "best_epoch": result.best_epoch}
 
 
-def _cost_config(cfg: RunConfig) -> Any:
+def _cost_config(costs: dict[str, Any]) -> Any:
     from costmaps.config import cost_config_from_dict
 
-    return cost_config_from_dict(dict(cfg.costs))
+    return cost_config_from_dict(dict(costs))
 
 
-def _costmap_source(cfg: RunConfig) -> str:
-    return "probs" if cfg.segmentation.enabled and cfg.segmentation.source == "predicted" else "labels"
+def uses_predicted_classes(cfg: Any) -> bool:
+    """Cost maps (and classical UDAV) from the segmentation model's probabilities."""
+    return bool(cfg.segmentation.enabled and cfg.segmentation.source == "predicted")
 
 
-def stage_costmap(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+def stage_costmap(ctx: StageContext) -> dict[str, Any]:
     from costmaps.batch import build_costmaps
 
-    ccfg = _cost_config(cfg)
+    ccfg = _cost_config(ctx.cfg.costs)
+    predicted = uses_predicted_classes(ctx.cfg)
     summary: dict[str, Any] = {}
-    source = _costmap_source(cfg)
-    for name, fd in flights_of(run_dir).items():
-        root = fd.root
-        if source == "probs":
-            built = build_costmaps(out / name, ccfg, source="probs",
-                                   inputs=run_dir / "segment" / "pred" / name / "probs",
+    for name, fd in ctx.read("data").flights().items():
+        if predicted:
+            built = build_costmaps(ctx.out.flight_dir(name), ccfg, source="probs",
+                                   inputs=ctx.read("segment").probs_dir(name),
                                    gsd_m=fd.gsd_m, formats=("npy", "png"), progress=True)
         else:
-            built = build_costmaps(out / name, ccfg, source="labels", flight=root,
+            built = build_costmaps(ctx.out.flight_dir(name), ccfg, source="labels", flight=fd.root,
                                    formats=("npy", "png"), progress=True)
-        summary[name] = {"costmaps": len(built), "source": source}
+        summary[name] = {"costmaps": len(built), "source": "probs" if predicted else "labels"}
     return summary
 
 
-def stage_plan_astar(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
-    from baselines.astar import PlanSettings, plan_flight
-    from scenes.records import PredictionRecord, read_predictions, write_predictions
+# ----------------------------------------------------------------------------- planning
+def _human_record(q: PlanningQuery) -> Any:
+    from scenes.records import PredictionRecord
 
-    queries = test_queries(run_dir)
+    assert q.reference is not None
+    xy = np.asarray(q.reference.xy_px)
+    return PredictionRecord(q.query_id, str(Method.human()), "ok", None, xy,
+                            producer={"hash": stable_hash("pathguide", xy), "source": "pathguides.json"})
+
+
+def stage_plan_astar(ctx: StageContext) -> dict[str, Any]:
+    from baselines.astar_batch import PlanSettings, plan_flight
+    from scenes.predlog import PredictionLog
+
+    flights, queries = _queries(ctx)
+    out = ctx.out
     summary: dict[str, Any] = {}
-    if cfg.planners.human:
-        recs = [PredictionRecord(q.query_id, HUMAN, "ok", None, np.asarray(q.reference.xy_px),
-                                 producer={"hash": "pathguide", "source": "pathguides.json"})
-                for q in queries if q.reference is not None]
-        write_predictions(out / "human.jsonl", recs)
-        summary[HUMAN] = len(recs)
-    if cfg.planners.astar:
-        settings = PlanSettings(connectivity=cfg.planners.astar_connectivity)
-        path = out / "astar.jsonl"
-        frames_by_flight: dict[str, set[str]] = {}
-        for q in queries:
-            frames_by_flight.setdefault(q.flight, set()).add(q.frame_id)
-        for name, root in _flight_dirs(run_dir).items():
-            if name not in frames_by_flight:
-                continue
-            plan_flight(root, out / f"astar_{name}.jsonl", settings, costmap_dir=run_dir / "costmap" / name,
-                        frames=sorted(frames_by_flight[name]), method=ASTAR, progress=True)
-        wanted = {q.query_id for q in queries}
-        recs = [r for name in frames_by_flight for r in read_predictions(out / f"astar_{name}.jsonl")
-                if r.query_id in wanted]
-        write_predictions(path, recs)
-        counts: dict[str, int] = {}
-        for r in recs:
-            counts[r.status] = counts.get(r.status, 0) + 1
-        summary[ASTAR] = counts
+    outputs = []
+    if ctx.cfg.planners.human:
+        recs = [_human_record(q) for q in queries if q.reference is not None]
+        with PredictionLog(out.human) as log:
+            stats = log.reconcile({(r.query_id, r.method): r.producer["hash"] for r in recs},
+                                  drop_unlisted=True)
+            log.append([r for r in recs if (r.query_id, r.method) not in log])
+            log.compact([(r.query_id, r.method) for r in recs])
+        outputs.append(out.human)
+        summary[str(Method.human())] = {"records": len(recs), "stale": stats.stale}
+    if ctx.cfg.planners.astar:
+        settings = PlanSettings(connectivity=ctx.cfg.planners.astar_connectivity)
+        counts: Counter[str] = Counter()
+        stale = 0
+        for name, qs in _by_flight(queries).items():
+            res = plan_flight(flights[name].root, out.astar(name), settings,
+                              costmap_dir=ctx.read("costmap").flight_dir(name), queries=qs,
+                              drop_unlisted=True)
+            counts.update(res.status_counts)
+            stale += res.stale
+            outputs.append(out.astar(name))
+        summary[str(Method.plan(GRID_ASTAR))] = {"status": dict(counts), "stale": stale}
+    summary["removed"] = out.prune(outputs)
+    summary["outputs"] = out.relative(outputs)
     return summary
 
 
-def stage_plan_cudav(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
-    from baselines.segmentation.infer import load_probabilities, safe_name
+def stage_plan_cudav(ctx: StageContext) -> dict[str, Any]:
+    from baselines.segmentation.infer import load_probabilities
     from baselines.stochastic import StochasticAStarSampler, StochasticConfig
     from scenes.config import from_dict
     from vlm.runner import plan_queries
     from vlm.udav import UdavConfig
 
-    cu = cfg.planners.classical_udav
-    flights = flights_of(run_dir)
-    queries = test_queries(run_dir, flights)
-    ccfg = _cost_config(cfg)
-    summary: dict[str, Any] = {}
+    cu = ctx.cfg.planners.classical_udav
+    flights, queries = _queries(ctx)
+    seg = ctx.read("segment")
+    ccfg = _cost_config(ctx.cfg.costs)
     scfg = from_dict(StochasticConfig, dict(cu.sampler), prefix="planners.classical_udav.sampler.")
-    ucfg = UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus), seed=cfg.seeds.sampling,
-                      udav_prefix=CUDAV_PREFIX)
-    for name, fd in flights.items():
-        qs = [q for q in queries if q.flight == name]
-        if not qs:
-            continue
-        pred_dir = run_dir / "segment" / "pred" / name / "probs"
-
-        def probs_of(q: PlanningQuery, _d: Path = pred_dir) -> np.ndarray:
-            p, _names = load_probabilities(_d / f"{safe_name(q.frame_id)}.npz")
+    ucfg = UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus), seed=ctx.cfg.seeds.sampling,
+                      n=scfg.n_waypoints)
+    summary: dict[str, Any] = {}
+    outputs = []
+    for name, qs in _by_flight(queries).items():
+        def probs_of(q: PlanningQuery, _f: str = name) -> np.ndarray:
+            p, _names = load_probabilities(seg.probs_file(_f, q.frame_id))
             return p
 
-        sampler = StochasticAStarSampler(probs_of, ccfg, scfg, gsd_m=fd.gsd_m)
-        sampler.name = CUDAV_NAME
-        res = plan_queries(sampler, qs, out / f"cudav_{name}.jsonl", mode="udav", cfg=ucfg, progress=True)
-        summary[name] = {"records": res.n_records, "skipped_queries": res.n_skipped,
-                         "reconsidered": res.reconsidered}
+        def digest(q: PlanningQuery, _f: str = name) -> str:
+            path = seg.probs_file(_f, q.frame_id)
+            return file_hash(path) if path.is_file() else "missing"
+
+        sampler = StochasticAStarSampler(probs_of, ccfg, scfg, gsd_m=flights[name].gsd_m, digest=digest,
+                                         name=GRID_ASTAR)
+        res = plan_queries(sampler, qs, ctx.out.cudav(name), mode="udav", cfg=ucfg, progress=True,
+                           drop_unlisted=True)
+        outputs.append(ctx.out.cudav(name))
+        summary[name] = {"records": res.n_records, "skipped_queries": res.n_skipped, "stale": res.n_stale,
+                         "status": res.status_counts, "reconsidered": res.reconsidered}
+    summary["removed"] = ctx.out.prune(outputs)
+    summary["outputs"] = ctx.out.relative(outputs)
     return summary
 
 
-def stage_plan_vlm(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+def vlm_modes(modes: tuple[str, ...]) -> list[str]:
+    """The modes to run: ``udav`` writes the medoid records too, so ``medoid`` beside it is dropped."""
+    return [m for m in modes if not (m == "medoid" and "udav" in modes)]
+
+
+def stage_plan_vlm(ctx: StageContext) -> dict[str, Any]:
     from scenes.config import from_dict
     from vlm.plan import PlanVlmConfig, plan_vlm
 
-    v = cfg.planners.vlm
+    v = ctx.cfg.planners.vlm
     vcfg = from_dict(PlanVlmConfig, {**v.config, "backend": v.backend}, prefix="planners.vlm.config.")
-    queries = test_queries(run_dir)
+    _, queries = _queries(ctx)
     summary: dict[str, Any] = {}
-    for mode in v.modes:
-        res = plan_vlm(vcfg, queries, out / f"vlm_{mode}.jsonl", mode=mode, progress=True)  # type: ignore[arg-type]
-        summary[mode] = {"records": res.n_records, "status": res.status_counts}
+    outputs = []
+    for mode in vlm_modes(tuple(v.modes)):
+        path = ctx.out.vlm(mode)
+        res = plan_vlm(vcfg, queries, path, mode=mode, progress=True, drop_unlisted=True)  # type: ignore[arg-type]
+        outputs.append(path)
+        summary[mode] = {"records": res.n_records, "stale": res.n_stale, "status": res.status_counts}
+    summary["removed"] = ctx.out.prune(outputs)
+    summary["outputs"] = ctx.out.relative(outputs)
     return summary
 
 
-def prediction_files(run_dir: Path) -> list[Path]:
-    files: list[Path] = []
-    for stage, pattern in (("plan_astar", "human.jsonl"), ("plan_astar", "astar.jsonl"),
-                           ("plan_cudav", "cudav_*.jsonl"), ("plan_vlm", "vlm_*.jsonl")):
-        marker = run_dir / stage / "_stage.json"
-        if not marker.is_file() or read_json(marker).get("status") != "done":
-            continue
-        files += sorted((run_dir / stage).glob(pattern))
-    return files
-
-
-def stage_score(cfg: RunConfig, run_dir: Path, out: Path) -> dict[str, Any]:
+# ----------------------------------------------------------------------------- score
+def stage_score(ctx: StageContext) -> dict[str, Any]:
     from eval.outputs import write_score_dir
     from eval.scoring import ScoreConfig, load_predictions, score_records
+    from eval.traversability import TraversabilityConfig, with_traversability
     from scenes.records import read_references
 
-    preds = load_predictions(prediction_files(run_dir))
-    manifest = read_json(run_dir / "manifest.json")
+    preds = load_predictions(ctx.prediction_files())
+    manifest = ctx.run_manifest
+    flight_dirs = list(ctx.read("data").flight_dirs().values())
     summary: dict[str, Any] = {}
-    for kind, ref_path in (("pathguide", run_dir / "data" / "references_pathguide.jsonl"),
-                           ("executed", run_dir / "tracks" / "references_executed.jsonl")):
+    human = str(Method.human())
+    for kind, ref_path in (("pathguide", ctx.read("split").references),
+                           ("executed", ctx.read("tracks").references)):
         refs = read_references(ref_path)
         ids = {r.query_id for r in refs}
         sub = [p for p in preds if p.record.query_id in ids
-               and not (kind == "pathguide" and p.record.method == HUMAN)]
-        run = score_records(sub, refs, ScoreConfig(m=cfg.m, kind=kind))
-        run = _with_traversability(cfg, run_dir, run, refs if kind == "pathguide" else None)
-        write_score_dir(run, out / kind, manifest)
+               and not (kind == "pathguide" and p.record.method == human)]
+        run = score_records(sub, refs, ScoreConfig(m=ctx.cfg.m, kind=kind))
+        route_refs = refs if kind == "pathguide" else None
+        run = with_traversability(run, flights=flight_dirs, cost_config=_cost_config(ctx.cfg.costs),
+                                  config=TraversabilityConfig(robot_radius_m=ctx.cfg.robot_radius_m),
+                                  route_refs=route_refs, route_tol_px=None if route_refs is None else 10.0)
+        write_score_dir(run, ctx.out.kind_dir(kind), manifest)
         summary[kind] = {"rows": len(run.per_query), "methods": sorted(run.per_query["method"].unique())}
     return summary
 
 
-def _with_traversability(cfg: RunConfig, run_dir: Path, run: Any, refs: Any) -> Any:
-    """Add collision / clearance / feasibility columns from the test frames' LabelMe masks."""
-    from eval.traversability import TraversabilityConfig, with_traversability
-
-    return with_traversability(run, flights=list(_flight_dirs(run_dir).values()),
-                               cost_config=_cost_config(cfg),
-                               config=TraversabilityConfig(robot_radius_m=cfg.robot_radius_m),
-                               route_refs=refs, route_tol_px=None if refs is None else 10.0)
-
-
 # ----------------------------------------------------------------------------- assembly
-def _stage_params(cfg: RunConfig) -> dict[str, Any]:
-    c = to_jsonable(cfg)
-    return {
-        "data": {"flights": c["flights"], "split": c["split"], "seed": cfg.seeds.split},
-        "register": c["registration"],
-        "tracks": {"v": 1},
-        "segment": {"seg": c["segmentation"], "classes": c["classes"], "seed": cfg.seeds.segmentation},
-        "costmap": {"costs": c["costs"], "source": _costmap_source(cfg)},
-        "plan_astar": {"human": cfg.planners.human, "astar": cfg.planners.astar,
-                       "conn": cfg.planners.astar_connectivity},
-        "plan_cudav": {"cudav": c["planners"]["classical_udav"], "seed": cfg.seeds.sampling},
-        "plan_vlm": {"vlm": c["planners"]["vlm"]},
-        "score": {"m": cfg.m, "robot_radius_m": cfg.robot_radius_m, "costs": c["costs"]},
-        "report": {"n": cfg.report_queries, "taus": c["planners"]["classical_udav"]["taus"], "v": 2},
-    }
-
-
-def build_stages(cfg: RunConfig, run_dir: Path) -> list[Stage]:
+def build_stages(cfg: RunConfig) -> list[Stage]:
+    """The stages of ``cfg``, each with its declared config keys and reads."""
     from pipeline.report_stage import stage_report
 
-    p = _stage_params(cfg)
-
-    def bind(fn: Any) -> Any:
-        return lambda out: fn(cfg, run_dir, out)
-
+    predicted = uses_predicted_classes(cfg)
     stages = [
-        Stage("data", (), p["data"], bind(stage_data), "flights, split, test queries"),
-        Stage("register", ("data",), p["register"], bind(stage_register), "frame-to-frame homographies"),
-        Stage("tracks", ("register",), p["tracks"], bind(stage_tracks), "executed UGV tracks"),
+        Stage("data", stage_data, config=("flights",), external=lambda: flight_signatures(cfg),
+              description="flights"),
+        Stage("split", stage_split, config=("flights", "split", "seeds.split"), reads=("data",),
+              description="block split, test queries"),
+        Stage("register", stage_register, config=("registration",), reads=("data",),
+              description="frame-to-frame homographies"),
+        Stage("tracks", stage_tracks, reads=("data", "split", "register"), description="executed UGV tracks"),
     ]
-    plan_inputs: tuple[str, ...] = ("data",)
-    if cfg.segmentation.enabled and cfg.segmentation.source == "predicted":
-        stages.append(Stage("segment", ("data",), p["segment"], bind(stage_segment),
-                            "train SegFormer, predict test frames"))
-        plan_inputs = ("costmap",)
-        stages.append(Stage("costmap", ("segment",), p["costmap"], bind(stage_costmap),
-                            "cost maps from predicted probabilities"))
+    if predicted:
+        stages.append(Stage("segment", stage_segment,
+                            config=("segmentation", "classes", "seeds.segmentation"),
+                            reads=("data", "split"), description="train SegFormer, predict test frames"))
+        stages.append(Stage("costmap", stage_costmap,
+                            config=("costs", "segmentation.enabled", "segmentation.source"),
+                            reads=("data", "segment"), description="cost maps from predicted probabilities"))
     else:
-        stages.append(Stage("costmap", ("data",), p["costmap"], bind(stage_costmap),
-                            "cost maps from the LabelMe annotations"))
-        plan_inputs = ("costmap",)
-    stages.append(Stage("plan_astar", plan_inputs, p["plan_astar"], bind(stage_plan_astar),
-                        "human PathGuides and SegFormer + A*"))
+        stages.append(Stage("costmap", stage_costmap,
+                            config=("costs", "segmentation.enabled", "segmentation.source"),
+                            reads=("data",), description="cost maps from the LabelMe annotations"))
+    stages.append(Stage("plan_astar", stage_plan_astar,
+                        config=("planners.human", "planners.astar", "planners.astar_connectivity"),
+                        reads=("data", "split", "costmap"), fresh_on_change=False,
+                        description="human PathGuides and SegFormer + A*"))
     soft: list[str] = []
     if cfg.planners.classical_udav.enabled:
-        if not (cfg.segmentation.enabled and cfg.segmentation.source == "predicted"):
+        if not predicted:
             raise ConfigError("classical UDAV samples cost maps from segmentation probabilities.",
                               key="planners.classical_udav.enabled",
                               fix="enable segmentation (source: predicted) or set enabled: false")
-        stages.append(Stage("plan_cudav", ("segment",), p["plan_cudav"], bind(stage_plan_cudav),
-                            "classical UDAV (stochastic A*)"))
+        stages.append(Stage("plan_cudav", stage_plan_cudav,
+                            config=("planners.classical_udav", "seeds.sampling", "costs"),
+                            reads=("data", "split", "segment"), fresh_on_change=False,
+                            description="classical UDAV (stochastic A*)"))
         soft.append("plan_cudav")
     if cfg.planners.vlm.backend != "none":
-        stages.append(Stage("plan_vlm", ("data",), p["plan_vlm"], bind(stage_plan_vlm),
-                            f"Qwen2.5-VL via {cfg.planners.vlm.backend}"))
+        stages.append(Stage("plan_vlm", stage_plan_vlm, config=("planners.vlm",), reads=("data", "split"),
+                            fresh_on_change=False, description=f"Qwen2.5-VL via {cfg.planners.vlm.backend}"))
         soft.append("plan_vlm")
-    stages.append(Stage("score", ("tracks", "plan_astar"), p["score"], bind(stage_score),
-                        "score against PathGuides and executed tracks", soft_inputs=tuple(soft)))
-    stages.append(Stage("report", ("score",), p["report"], bind(stage_report),
-                        "tables, figures, report", soft_inputs=("register", "segment", *soft)))
+    stages.append(Stage("score", stage_score, config=(WHOLE,),
+                        reads=("data", "split", "tracks", "plan_astar"), soft_reads=tuple(soft),
+                        description="score against PathGuides and executed tracks"))
+    report_soft = ("register", *(("segment",) if predicted else ()), *soft)
+    stages.append(Stage("report", stage_report, config=(WHOLE,),
+                        reads=("data", "split", "tracks", "plan_astar", "score"), soft_reads=report_soft,
+                        description="tables, figures, report"))
     return stages
 
 
 def run(cfg: RunConfig, *, only: str | None = None, from_stage: str | None = None,
         dry_run: bool = False, log: Any = print) -> list[StageOutcome]:
     """Run (or explain with ``dry_run``) the stages of ``cfg`` in ``cfg.out_dir``."""
-    run_dir = cfg.out_dir
-    stages = build_stages(cfg, run_dir)
-    if not dry_run:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        manifest = build_manifest(cfg, seeds=to_jsonable(cfg.seeds), model_ids=_model_ids(cfg),
+    layout = RunLayout(cfg.out_dir)
+    stages = build_stages(cfg)
+    if dry_run:
+        return run_stages(layout, stages, cfg, only=only, from_stage=from_stage, dry_run=True, log=log)
+    layout.root.mkdir(parents=True, exist_ok=True)
+    with output_lock(layout.root):
+        manifest = build_manifest(cfg, seeds=to_jsonable(cfg.seeds), model_ids=model_ids(cfg),
                                   extra={"run_name": cfg.name})
-        write_json(run_dir / "manifest.json", manifest)
-    outcomes = run_stages(run_dir, stages, only=only, from_stage=from_stage, dry_run=dry_run, log=log)
-    if not dry_run:
-        write_json(run_dir / "stages.json", [dataclasses.asdict(o) for o in outcomes])
+        write_json(layout.manifest, manifest)
+        outcomes = run_stages(layout, stages, cfg, only=only, from_stage=from_stage, log=log)
+        write_json(layout.stages_json, outcomes_json(outcomes))
     return outcomes
 
 
-def _model_ids(cfg: RunConfig) -> dict[str, str]:
+def model_ids(cfg: RunConfig) -> dict[str, str]:
     seg = cfg.segmentation.config.get("model", {}) if cfg.segmentation.enabled else {}
     ids = {"segmentation": f"{seg.get('family', 'segformer')}-{seg.get('variant', 'b0')}"
                            f"{'@' + str(seg['pretrained']) if seg.get('pretrained') else ' (random init)'}"}

@@ -73,3 +73,13 @@ class ConfigError(ToolkitError, ValueError):
 
 class BackendError(ToolkitError, RuntimeError):
     """A model backend (local or HTTP) cannot be used at all (not: a bad answer)."""
+
+
+class OutputLockedError(ToolkitError, RuntimeError):
+    """Another process holds the advisory lock of an output (a run folder or a JSONL file)."""
+
+    def __init__(self, path: str | Path, holder: str | None) -> None:
+        self.path = path
+        who = f"process {holder}" if holder else "another process"
+        super().__init__(f"{path}: is being written by {who} (advisory lock held). Fix: wait for "
+                         "that run to finish, or write to another output.")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -11,12 +12,22 @@ from numpy.typing import NDArray
 from scenes.errors import DataFormatError, MissingFileError
 
 
+def imread_unchanged(path: str | Path) -> NDArray[Any] | None:
+    """``cv2.imread(path, IMREAD_UNCHANGED)``, with the bytes read by Python (so the read is
+    visible to audit hooks and a zero-byte file is a decode failure); None when undecodable."""
+    data = Path(path).read_bytes()
+    if not data:
+        return None
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    return None if img is None else np.asarray(img)
+
+
 def read_rgb(path: str | Path) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 RGB of an image file (grey and RGBA converted)."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, "image", "check the frames folder and frames.csv")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = imread_unchanged(path)
     if img is None:
         raise DataFormatError("cannot decode image (corrupt or unsupported format).", path=path,
                               fix="re-export the frame as PNG or JPEG")

@@ -21,12 +21,20 @@ import numpy as np
 from scenes.errors import DataFormatError, MissingFileError
 
 
+def _file_mode() -> int:
+    """The mode ``open()`` would give a new file under the current umask (mkstemp gives 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (creating parent folders)."""
+    """Write ``data`` to ``path`` atomically (creating parent folders), with the umask's mode."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, _file_mode())
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -127,6 +135,11 @@ def append_jsonl(path: str | Path, record: Any) -> None:
         fh.write(dumps(record) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
+
+
+def safe_filename(name: str) -> str:
+    """A frame id as a file stem (frame ids may hold "/")."""
+    return name.replace("/", "__")
 
 
 def stable_hash(*parts: Any, length: int = 16) -> str:

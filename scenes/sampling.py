@@ -70,10 +70,25 @@ class UncertainRegion:
 
 
 @runtime_checkable
-class TrajectorySampler(Protocol):
-    """Anything that draws K stochastic N-waypoint trajectories for a query."""
+class Planner(Protocol):
+    """What every planner whose records resume must say about itself (the run contract).
+
+    ``name`` is the method family of its records (:mod:`scenes.methods`). ``fingerprint``
+    is required, with no fallback: a hash of every input that changes the planner's
+    output for ``query`` (model id and adapter, prompt version, sampler settings, cost
+    table and clearance, the digest of the image / cost map / probability file it reads).
+    A resumed record is kept only when its producer hash, built from this, is current.
+    """
 
     name: str
+
+    def fingerprint(self, query: PlanningQuery) -> str:
+        ...
+
+
+@runtime_checkable
+class TrajectorySampler(Planner, Protocol):
+    """Anything that draws K stochastic N-waypoint trajectories for a query."""
 
     def sample(self, query: PlanningQuery, k: int, seed: int) -> SampleBatch:
         """Initial planning: K independent draws (Prompt 1 for a VLM)."""

@@ -112,7 +112,7 @@ def build_sampler(cfg: PlanVlmConfig, cache_path: Path | None) -> VlmSampler:
 
 def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, *,
              mode: Mode = "udav", k: int | None = None, taus: tuple[float, ...] | None = None,
-             progress: bool = True) -> PlanSummary:
+             progress: bool = True, drop_unlisted: bool = False) -> PlanSummary:
     """Run the VLM planner over ``queries`` and append records to ``out`` (resumable).
 
     ``k`` / ``taus`` override the config. A manifest ``<out>.manifest.json`` records
@@ -134,11 +134,12 @@ def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, 
     manifest = build_manifest(cfg, seeds={"udav": cfg.udav.seed},
                               model_ids={"vlm": sampler.backend.model_id,
                                          "adapter": sampler.backend.adapter_hash or ""},
-                              extra={"mode": mode, "sampler_fingerprint": sampler.fingerprint,
+                              extra={"mode": mode, "sampler_settings_hash": sampler.settings_hash,
                                      "n_queries": len(queries)})
     if manifest_path.is_file():
         old = read_json(manifest_path, "run manifest")
-        if old.get("sampler_fingerprint") not in (None, sampler.fingerprint):
-            manifest["previous_sampler_fingerprint"] = old["sampler_fingerprint"]
+        if old.get("sampler_settings_hash") not in (None, sampler.settings_hash):
+            manifest["previous_sampler_settings_hash"] = old["sampler_settings_hash"]
     write_json(manifest_path, manifest)
-    return plan_queries(sampler, queries, out, mode=mode, cfg=cfg.udav, progress=progress)
+    return plan_queries(sampler, queries, out, mode=mode, cfg=cfg.udav, progress=progress,
+                        drop_unlisted=drop_unlisted)

@@ -1,38 +1,43 @@
 """Prediction records of UDAV outcomes and resumable planning of many queries.
 
-One JSONL line per query and method (DESIGN.md): ``<name>_det`` (deterministic),
-``<name>_medoid_k<K>`` (K-sample medoid) and ``<prefix>_tau<tau>`` (UDAV at each swept
-tau). Each record keeps all samples, u, u_max, the region, the decision, the
-reconsidered samples, latencies and tokens; its producer hash covers only what
-changes that method's result, so a rerun skips finished work and a changed
-configuration is refused instead of mixed into an old file.
+One JSONL line per query and method (DESIGN.md; names from :mod:`scenes.methods`):
+``<family>_det`` (deterministic), ``<family>_medoid_k<K>`` (K-sample medoid) and
+``<family>_udav_tau<tau>`` (UDAV at each swept tau), the family being the sampler's
+``name``. Each record keeps all samples, u, u_max, the region, the decision, the
+reconsidered samples, latencies and tokens. Its producer hash combines the sampler's
+required ``fingerprint(query)`` (model, adapter, prompt, sampler settings, the digest of
+what it reads) with the UDAV settings that change that method's result (K, K_ref, seed,
+N, tau, the region's tau). Records go through :class:`scenes.predlog.PredictionLog`: a
+rerun keeps the current records, drops stale ones and redoes them, never mixing both.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from scenes.errors import ConfigError, DataFormatError
+from scenes.errors import ConfigError
 from scenes.frames import PlanningQuery
-from scenes.io import atomic_write_text, iter_jsonl, stable_hash
-from scenes.records import PredictionRecord, Status, append_prediction
+from scenes.io import stable_hash
+from scenes.methods import Method, MethodKind
+from scenes.predlog import PredictionLog
+from scenes.records import PredictionRecord, Status
 from scenes.sampling import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.trajectory import resample_polyline
 from vlm.udav import MODES, Consensus, Mode, UdavConfig, UdavOutcome, final_for_tau, run_udav_batch
 
 
-def method_names(sampler_name: str, cfg: UdavConfig) -> dict[str, Any]:
-    """Method strings of the prediction records, e.g. qwen_det, qwen_medoid_k5, udav_tau0.60."""
-    return {"deterministic": f"{sampler_name}_det",
-            "medoid": f"{sampler_name}_medoid_k{cfg.k}",
-            "udav": {tau: f"{cfg.udav_prefix}_tau{tau:.2f}" for tau in cfg.taus}}
+def method_names(family: str, cfg: UdavConfig) -> dict[str, Any]:
+    """Method strings of the records, e.g. qwen_det, qwen_medoid_k5, qwen_udav_tau0.60."""
+    return {"deterministic": str(Method.det(family)),
+            "medoid": str(Method.medoid(family, cfg.k)),
+            "udav": {tau: str(Method.udav(family, tau)) for tau in cfg.taus}}
 
 
 def _batch_json(c: Consensus) -> dict[str, Any]:
@@ -61,13 +66,14 @@ def _region_json(r: UncertainRegion | None, tau: float | None) -> dict[str, Any]
             "u_peak": r.u_peak, "tau": tau}
 
 
-def _producer(sampler: TrajectorySampler, cfg: UdavConfig, method: str,
+def _producer(sampler: TrajectorySampler, cfg: UdavConfig, method: str, query: PlanningQuery,
               tau: float | None = None) -> dict[str, Any]:
-    """Provenance of a record; the hash covers only what changes that method's result."""
-    fp = getattr(sampler, "fingerprint", sampler.name)
-    if method.endswith("_det"):
+    """Provenance of a record; the hash covers everything that changes that method's result."""
+    fp = sampler.fingerprint(query)
+    kind = Method.parse(method).kind
+    if kind is MethodKind.DET:
         fields: dict[str, Any] = {"n": cfg.n}
-    elif tau is None:
+    elif kind is MethodKind.MEDOID:
         fields = {"k": cfg.k, "seed": cfg.seed, "n": cfg.n}
     else:
         fields = {"k": cfg.k, "k_ref": cfg.k_ref, "seed": cfg.seed, "n": cfg.n, "tau": tau,
@@ -93,7 +99,7 @@ def medoid_record(out: UdavOutcome, sampler: TrajectorySampler, cfg: UdavConfig,
     return PredictionRecord(out.query.query_id, method, status, reason, xy,
                             samples=[None if not a.ok else a.xy_px for a in ini.batch.attempts],
                             u_max=ini.u_max, latency_s=ini.batch.latency_s,
-                            producer=_producer(sampler, cfg, method), extra=extra)
+                            producer=_producer(sampler, cfg, method, out.query), extra=extra)
 
 
 def udav_record(out: UdavOutcome, sampler: TrajectorySampler, cfg: UdavConfig, tau: float,
@@ -120,7 +126,7 @@ def udav_record(out: UdavOutcome, sampler: TrajectorySampler, cfg: UdavConfig, t
     return PredictionRecord(out.query.query_id, method, choice.status, choice.reason, choice.xy,
                             samples=[None if not a.ok else a.xy_px for a in ini.batch.attempts],
                             u_max=ini.u_max, decision=choice.decision, latency_s=latency,
-                            producer=_producer(sampler, cfg, method, tau), extra=extra)
+                            producer=_producer(sampler, cfg, method, out.query, tau), extra=extra)
 
 
 def deterministic_record(query: PlanningQuery, batch: SampleBatch, sampler: TrajectorySampler,
@@ -137,7 +143,7 @@ def deterministic_record(query: PlanningQuery, batch: SampleBatch, sampler: Traj
     status, reason = (Status.OK, None) if xy is not None else (Status.INVALID, a.reason or a.status)
     extra = {"raw": a.raw, "parse": a.meta, "seed": batch.seed, "tokens": _tokens(batch)}
     return PredictionRecord(query.query_id, method, status, reason, xy, latency_s=batch.latency_s,
-                            producer=_producer(sampler, cfg, method), extra=extra)
+                            producer=_producer(sampler, cfg, method, query), extra=extra)
 
 
 def records_for(mode: Mode, sampler: TrajectorySampler, cfg: UdavConfig,
@@ -161,8 +167,8 @@ def records_for(mode: Mode, sampler: TrajectorySampler, cfg: UdavConfig,
     return result
 
 
-def expected_methods(mode: Mode, sampler_name: str, cfg: UdavConfig) -> list[str]:
-    names = method_names(sampler_name, cfg)
+def expected_methods(mode: Mode, family: str, cfg: UdavConfig) -> list[str]:
+    names = method_names(family, cfg)
     if mode == "deterministic":
         return [names["deterministic"]]
     if mode == "medoid":
@@ -170,28 +176,21 @@ def expected_methods(mode: Mode, sampler_name: str, cfg: UdavConfig) -> list[str
     return [names["medoid"], *names["udav"].values()]
 
 
-def finished_pairs(path: Path) -> dict[tuple[str, str], str | None]:
-    """(query_id, method) -> producer hash of the records already in a predictions file.
-
-    A truncated last line (a run killed while writing) is dropped and the file rewritten
-    atomically without it; a malformed line elsewhere is an error.
-    """
-    if not path.is_file():
-        return {}
-    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
-    if lines and not lines[-1].endswith("\n"):
-        atomic_write_text(path, "".join(lines[:-1]))
-    done: dict[tuple[str, str], str | None] = {}
-    for _, obj in iter_jsonl(path, "predictions file"):
-        if "query_id" not in obj or "method" not in obj:
-            raise DataFormatError("line without query_id/method.", path=path)
-        done[(str(obj["query_id"]), str(obj["method"]))] = (obj.get("producer") or {}).get("hash")
-    return done
+def expected_producers(sampler: TrajectorySampler, queries: Sequence[PlanningQuery], mode: Mode,
+                       cfg: UdavConfig) -> dict[tuple[str, str], str]:
+    """(query_id, method) -> the producer hash its record must carry now."""
+    taus = {m: t for t, m in method_names(sampler.name, cfg)["udav"].items()}
+    want = expected_methods(mode, sampler.name, cfg)
+    return {(q.query_id, m): _producer(sampler, cfg, m, q, taus.get(m))["hash"]
+            for q in queries for m in want}
 
 
 @dataclass(frozen=True)
 class PlanSummary:
-    """What :func:`plan_queries` did."""
+    """What :func:`plan_queries` did.
+
+    ``n_stale`` records were made with another configuration (producer hash) and redone;
+    ``log`` is the predictions log's reconciliation (kept / stale / unlisted / repaired)."""
 
     out_path: Path
     n_queries: int
@@ -199,58 +198,51 @@ class PlanSummary:
     n_records: int
     status_counts: dict[str, dict[str, int]]
     reconsidered: dict[str, int]
+    n_stale: int = 0
+    log: dict[str, Any] = field(default_factory=dict)
 
 
 def plan_queries(sampler: TrajectorySampler, queries: Iterable[PlanningQuery], out_path: str | Path,
                  *, mode: Mode = "udav", cfg: UdavConfig | None = None, progress: bool = True,
-                 on_batch: Callable[[int], None] | None = None) -> PlanSummary:
-    """Plan every query and append its records to ``out_path`` (resumable).
+                 drop_unlisted: bool = False, on_batch: Callable[[int], None] | None = None) -> PlanSummary:
+    """Plan every query and append its records to the predictions log ``out_path`` (resumable).
 
-    Queries whose records are all present are skipped; a killed run loses at most the
-    batch in flight (and the response cache makes redoing it free of model calls).
+    Queries whose records are all present and current are skipped; stale records (another
+    producer hash) are dropped and redone; ``drop_unlisted`` also drops records of other
+    queries or methods (a pipeline stage, whose file must hold exactly its config's
+    records). A killed run loses at most the batch in flight (and the response cache makes
+    redoing it free of model calls). Status counts cover every wanted record.
     """
     if mode not in MODES:
         raise ConfigError(f"mode {mode!r} is not one of {list(MODES)}.", key="mode")
     cfg = cfg or UdavConfig()
     out_path = Path(out_path)
-    want = expected_methods(mode, sampler.name, cfg)
-    done = finished_pairs(out_path)
-    names = method_names(sampler.name, cfg)
-    expect = {names["deterministic"]: _producer(sampler, cfg, names["deterministic"])["hash"],
-              names["medoid"]: _producer(sampler, cfg, names["medoid"])["hash"],
-              **{m: _producer(sampler, cfg, m, t)["hash"] for t, m in names["udav"].items()}}
-    stale = sorted(k for k, h in done.items() if k[1] in want and h != expect[k[1]])
-    if stale:
-        qid, m = stale[0]
-        raise ConfigError(f"{out_path} already holds {len(stale)} record(s) made with another "
-                          f"configuration (first: {m!r} for {qid}).", key="out",
-                          fix="write to a new --out file, or delete the old one")
     qs = list(queries)
-    todo = [q for q in qs if any((q.query_id, m) not in done for m in want)]
+    want = expected_methods(mode, sampler.name, cfg)
     counts: dict[str, Counter[str]] = {m: Counter() for m in want}
     recon: Counter[str] = Counter()
     n_rec = 0
-    bar = tqdm(total=len(todo), desc=f"plan {sampler.name} ({mode})", unit="query", disable=not progress)
-    for start in range(0, len(todo), cfg.batch_size):
-        chunk = todo[start:start + cfg.batch_size]
-        for recs in records_for(mode, sampler, cfg, chunk):
-            for rec in recs:
-                counts[rec.method][str(rec.status)] += 1
-                if rec.extra.get("reconsidered"):
-                    recon[rec.method] += 1
-                key = (rec.query_id, rec.method)
-                if key in done:
-                    if done[key] != rec.producer["hash"]:
-                        raise ConfigError(
-                            f"{out_path} already holds {rec.method!r} for {rec.query_id} made with "
-                            f"another configuration (producer {done[key]}, now {rec.producer['hash']}).",
-                            key="out", fix="write to a new --out file, or delete the old one")
-                    continue
-                append_prediction(out_path, rec)
-                n_rec += 1
-        bar.update(len(chunk))
-        if on_batch is not None:
-            on_batch(start + len(chunk))
-    bar.close()
+    with PredictionLog(out_path) as log:
+        expected = expected_producers(sampler, qs, mode, cfg)
+        stats = log.reconcile(expected, drop_unlisted=drop_unlisted)
+        todo = [q for q in qs if any((q.query_id, m) not in log for m in want)]
+        bar = tqdm(total=len(todo), desc=f"plan {sampler.name} ({mode})", unit="query",
+                   disable=not progress)
+        for start in range(0, len(todo), cfg.batch_size):
+            chunk = todo[start:start + cfg.batch_size]
+            new = [rec for recs in records_for(mode, sampler, cfg, chunk) for rec in recs
+                   if (rec.query_id, rec.method) not in log]
+            n_rec += log.append(new)
+            bar.update(len(chunk))
+            if on_batch is not None:
+                on_batch(start + len(chunk))
+        bar.close()
+        for key in expected:
+            rec = log.get(key)
+            assert rec is not None, key
+            counts[rec.method][str(rec.status)] += 1
+            if rec.extra.get("reconsidered"):
+                recon[rec.method] += 1
+        log.compact(list(expected))
     return PlanSummary(out_path, len(qs), len(qs) - len(todo), n_rec,
-                       {m: dict(c) for m, c in counts.items()}, dict(recon))
+                       {m: dict(c) for m, c in counts.items()}, dict(recon), stats.stale, stats.as_dict())

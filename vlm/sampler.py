@@ -22,7 +22,8 @@ from numpy.typing import NDArray
 from scenes.errors import BackendError, DataFormatError
 from scenes.frames import PlanningQuery
 from scenes.images import read_rgb
-from scenes.io import stable_hash
+from scenes.io import file_hash, stable_hash
+from scenes.methods import check_family
 from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 from vlm.backends import Backend, GenerationRequest, GenerationResult, SamplingParams
 from vlm.cache import ResponseCache, cache_key
@@ -100,9 +101,10 @@ class VlmSampler:
         self.backend = backend
         self.config = config or SamplerConfig()
         self.cache = cache
-        self.name = self.config.name
+        self.name = check_family(self.config.name, key="sampler.name")
         self._load = image_loader
         self._scenes: OrderedDict[str, tuple[Scene, NDArray[np.uint8]]] = OrderedDict()
+        self._digests: dict[str, str] = {}
         self.model_calls = 0
 
     @property
@@ -110,9 +112,22 @@ class VlmSampler:
         return int(self.backend.image_factor or QWEN_FACTOR)
 
     @property
-    def fingerprint(self) -> str:
+    def settings_hash(self) -> str:
+        """Model id, adapter hash and every sampler setting (prompt version included)."""
         return stable_hash(self.backend.model_id, self.backend.adapter_hash,
                            dataclasses.asdict(self.config))
+
+    def fingerprint(self, query: PlanningQuery) -> str:
+        """:attr:`settings_hash` and the digest of the query's frame image (the planner protocol)."""
+        path = query.image_path
+        if path is None:
+            digest = "no-image"
+        else:
+            key = str(path)
+            if key not in self._digests:
+                self._digests[key] = file_hash(path) if Path(path).is_file() else "missing"
+            digest = self._digests[key]
+        return stable_hash(self.settings_hash, digest)
 
     # ------------------------------------------------------------------ scenes
 

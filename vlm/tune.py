@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from scenes.errors import ConfigError
+from scenes.methods import MethodKind, try_parse
 from scenes.records import PredictionRecord
 from scenes.trajectory import resample_polyline
 
@@ -36,14 +37,17 @@ def ade(pred: ArrayLike, ref: ArrayLike, m: int = 16) -> float:
     return float(np.mean(np.linalg.norm(a - b, axis=1)))
 
 
-def sweep_from_records(records: Iterable[PredictionRecord], prefix: str = "udav") -> dict[float, dict[str, NDArray[np.float64] | None]]:
-    """Group UDAV records (method ``<prefix>_tau<t>``) into a sweep {tau: {query_id: path}}."""
+def sweep_from_records(records: Iterable[PredictionRecord], family: str = "qwen"
+                       ) -> dict[float, dict[str, NDArray[np.float64] | None]]:
+    """Group the UDAV records of ``family`` (methods ``<family>_udav_tau<t>``, parsed by
+    :mod:`scenes.methods`) into a sweep {tau: {query_id: path or None when invalid}}."""
     out: dict[float, dict[str, NDArray[np.float64] | None]] = {}
     for r in records:
-        if not r.method.startswith(f"{prefix}_tau"):
+        m = try_parse(r.method)
+        if m is None or m.kind is not MethodKind.UDAV or m.family != family:
             continue
-        tau = float(r.extra.get("tau", r.method[len(prefix) + 4:]))
-        out.setdefault(tau, {})[r.query_id] = r.waypoints if r.ok else None
+        assert m.tau is not None
+        out.setdefault(m.tau, {})[r.query_id] = r.waypoints if r.ok else None
     return out
 
 

@@ -54,13 +54,16 @@ class UdavConfig:
     seed: int = field(default=0, metadata={"help": "base seed; per-query seeds derive from it"})
     n: int = field(default=16, metadata={"help": "waypoints per trajectory"})
     batch_size: int = field(default=8, metadata={"help": "queries per stage batch (HTTP concurrency)"})
-    udav_prefix: str = field(default="udav", metadata={"help": "method name prefix of UDAV records"})
 
     def __post_init__(self) -> None:
         if self.k < 1 or self.k_ref < 1:
             raise ConfigError(f"k and k_ref must be >= 1, got {self.k}, {self.k_ref}.", key="k")
         if not self.taus or any(not np.isfinite(t) or t < 0 for t in self.taus):
             raise ConfigError(f"taus must be finite non-negative numbers, got {self.taus}.", key="taus")
+        if any(abs(t - round(t, 2)) > 1e-12 for t in self.taus) or len(set(self.taus)) != len(self.taus):
+            raise ConfigError(f"taus {list(self.taus)} must be distinct with at most two decimals "
+                              "(method names carry tau as udav_tau0.60).", key="taus",
+                              fix="round each tau to two decimals")
         if self.n < 2 or self.batch_size < 1:
             raise ConfigError("n must be >= 2 and batch_size >= 1.", key="n")
 

@@ -28,7 +28,7 @@ from baselines.segmentation.models import SegmentationModel
 from scenes.classes import ClassMap
 from scenes.errors import DataFormatError, MissingFileError
 from scenes.images import write_rgb
-from scenes.io import atomic_write_bytes, write_json
+from scenes.io import atomic_write_bytes, safe_filename, write_json
 
 
 def _starts(size: int, window: int, stride: int) -> list[int]:
@@ -137,10 +137,6 @@ class PredictedFrame:
     width: int
 
 
-def safe_name(name: str) -> str:
-    return name.replace("/", "__")
-
-
 def predict_images(model: SegmentationModel, items: Iterable[tuple[str, NDArray[np.uint8]]],
                    out_dir: str | Path, class_map: ClassMap, cfg: InferConfig, *, window: int,
                    device: torch.device | str = "cpu", producer: dict[str, object] | None = None,
@@ -152,7 +148,7 @@ def predict_images(model: SegmentationModel, items: Iterable[tuple[str, NDArray[
     for name, image in tqdm(items, desc="predict", unit="frame", disable=not progress):
         probs = predict_proba(model, image, cfg, window=window, device=device)
         mask = probs.argmax(0).astype(np.uint8)
-        stem = safe_name(name)
+        stem = safe_filename(name)
         write_rgb(out / "masks" / f"{stem}.png", mask)  # (H, W) class ids, written as grey PNG
         save_probabilities(out / "probs" / f"{stem}.npz", probs, class_map.names)
         if save_overlays:

@@ -17,8 +17,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Plan every query with Qwen2.5-VL through transformers or an OpenAI-compatible "
         "server (vLLM). Modes: deterministic (one greedy answer, method <name>_det), medoid (K "
         "samples, <name>_medoid_k<K>), udav (medoid + uncertainty-triggered reconsideration, "
-        "udav_tau<tau> for every --taus value, one pass). Answers are cached (<out>.cache.jsonl "
-        "by default): a killed run resumes, a rerun makes no model calls.")
+        "<name>_udav_tau<tau> for every --taus value, one pass); <name> is sampler.name (default "
+        "qwen). Answers are cached (<out>.cache.jsonl by default): a killed run resumes, a rerun "
+        "makes no model calls, and records made with another model, adapter, prompt, image or "
+        "UDAV setting are dropped and redone.")
     p.add_argument("--config", type=Path, default=None, metavar="CFG.yaml",
                    help="backend / sampler / udav settings (see vlm/plan.py); default: local "
                    "transformers Qwen/Qwen2.5-VL-7B-Instruct")
@@ -51,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
         c = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
         rec = summary.reconsidered.get(method)
         parts.append(f"{method} [{c}{f', reconsidered {rec}' if rec else ''}]")
+    stale = f", {summary.n_stale} stale record(s) redone" if summary.n_stale else ""
     print(f"vlm ({args.mode}): {summary.n_queries - summary.n_skipped} planned, {summary.n_skipped} up "
-          f"to date; {'; '.join(parts) or 'nothing to do'}; wrote {args.out}")
+          f"to date{stale}; {'; '.join(parts) or 'nothing to do'}; wrote {args.out}")
     return 0

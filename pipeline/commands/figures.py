@@ -14,6 +14,7 @@ from eval.scoring import load_predictions, load_scores
 from eval.stats import threshold_sweep
 from scenes.errors import ConfigError, DataFormatError
 from scenes.images import read_rgb
+from scenes.methods import sweep_of
 from scenes.records import read_references
 
 NAMES = ("dispersion", "umax", "sweep", "paths", "clearance")
@@ -34,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tau", type=float, default=None,
                    help="umax/sweep: threshold; default: the producing run's config value of --tau-key")
     p.add_argument("--tau-key", default="tau", help="config key of tau in the run manifest (default tau)")
+    p.add_argument("--family", default=None,
+                   help="sweep: a method family (astar, qwen, ...): nominal, reconsidered and taus from its "
+                   "scored method names")
     p.add_argument("--nominal", default=None, help="sweep: nominal method")
     p.add_argument("--reconsidered", default=None, help="sweep: reconsidered method")
     p.add_argument("--taus", default=None, help="sweep: comma-separated taus")
@@ -73,12 +77,16 @@ def run(args: argparse.Namespace) -> int:
         path, caption = F.plot_umax_distribution(series, tau, args.out)
         print(caption)
     else:
-        if not (args.nominal and args.reconsidered and args.taus):
-            raise ConfigError("the sweep figure needs --nominal, --reconsidered and --taus.", key="--taus")
-        try:
-            taus = [float(t) for t in args.taus.split(",")]
-        except ValueError:
-            raise ConfigError(f"--taus {args.taus!r} must be comma-separated numbers.", key="--taus") from None
+        if args.family:
+            args.nominal, args.reconsidered, taus = sweep_of(set(df["method"].astype(str)), args.family)
+        elif not (args.nominal and args.reconsidered and args.taus):
+            raise ConfigError("the sweep figure needs --family, or --nominal, --reconsidered and --taus.",
+                              key="--taus")
+        else:
+            try:
+                taus = [float(t) for t in args.taus.split(",")]
+            except ValueError:
+                raise ConfigError(f"--taus {args.taus!r} must be comma-separated numbers.", key="--taus") from None
         try:
             chosen = _tau(args, manifests)
         except ConfigError:

@@ -9,6 +9,8 @@ from eval import tables as T
 from eval.scoring import load_scores
 from eval.stats import threshold_sweep
 from scenes.errors import ConfigError
+from scenes.methods import HUMAN, MethodKind, sweep_of, try_parse
+from scenes.methods import labels as method_labels
 
 NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired")
 
@@ -37,8 +39,11 @@ def _floats(text: str | None, flag: str) -> list[float]:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tables", help="build named tables (CSV, Markdown, LaTeX, JSON) from score folders",
-                       description="Methods are the predictions' 'method' names; --method NAME=LABEL "
-                       "(repeatable, in row order) maps them to display rows.")
+                       description="Methods are the predictions' 'method' names (scenes/methods.py: human, "
+                       "astar, <family>_det, <family>_medoid_k<K>, <family>_udav_tau<tau>). Without --method, "
+                       "every scored method is a row, in the paper's order, labelled from its name, and a "
+                       "UDAV method's tau is read from its name; --method NAME=LABEL (repeatable, in row "
+                       "order) picks and labels rows.")
     p.add_argument("--scores", nargs="+", required=True, type=Path, metavar="DIR",
                    help="score folders written by `udav score`")
     p.add_argument("--table", required=True, choices=NAMES)
@@ -47,7 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="method row (planner, finetuning, physical; variants for crop/paired)")
     p.add_argument("--k", action="append", metavar="NAME=K", help="latency table: samples per call")
     p.add_argument("--highlight-k", type=int, default=None, help="latency table: K printed bold")
-    p.add_argument("--tau", action="append", metavar="NAME=TAU", help="planner table: tau of a UDAV method")
+    p.add_argument("--tau", action="append", metavar="NAME=TAU",
+                   help="planner table: tau of a UDAV method (default: the tau its name carries)")
+    p.add_argument("--sweep-family", default=None,
+                   help="planner table: append the tau sweep of this family (e.g. astar, qwen): nominal = its "
+                   "medoid, reconsidered = its smallest-tau UDAV method, taus = its UDAV methods")
     p.add_argument("--sweep-nominal", default=None, help="planner table: nominal (K-medoid) method for the sweep")
     p.add_argument("--sweep-reconsidered", default=None, help="planner table: reconsidered method for the sweep")
     p.add_argument("--sweep-taus", default=None, help="planner table: comma-separated taus")
@@ -63,14 +72,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-def]
+    """Rows of a table when no --method is given: every scored method, labelled by its name."""
+    names = set(df["method"].astype(str))
+    if table == "planner":
+        names.discard(HUMAN)  # the planner table scores against the human PathGuide
+    return method_labels(names)
+
+
 def run(args: argparse.Namespace) -> int:
     df, manifests = load_scores(args.scores)
     ctx = T.context_from_manifests(manifests)
     methods = {k: str(v) for k, v in _pairs(args.method, "--method").items()}
     extra = [e for e in args.extra.split(",") if e]
-    need_methods = args.table in ("finetuning", "planner", "physical", "crop", "paired")
-    if need_methods and not methods:
-        raise ConfigError(f"table {args.table!r} needs --method NAME=LABEL rows.", key="--method")
+    if not methods and args.table in ("finetuning", "planner", "physical"):
+        methods = default_rows(df, args.table)
+    if args.table in ("crop", "paired") and not methods:
+        raise ConfigError(f"table {args.table!r} needs --method NAME=LABEL rows (the variants).", key="--method")
     if args.table == "summary":
         table = T.summary_table(df, ctx, methods=methods or None)
     elif args.table == "finetuning":
@@ -82,13 +100,18 @@ def run(args: argparse.Namespace) -> int:
         table = T.latency_table(df, ks, ctx, highlight_k=args.highlight_k)
     elif args.table == "planner":
         sweep = None
-        if args.sweep_nominal or args.sweep_reconsidered:
+        if args.sweep_family:
+            nominal, recon, taus_sweep = sweep_of(set(df["method"].astype(str)), args.sweep_family)
+            sweep = threshold_sweep(df, nominal, recon, taus_sweep)
+        elif args.sweep_nominal or args.sweep_reconsidered:
             if not (args.sweep_nominal and args.sweep_reconsidered and args.sweep_taus):
-                raise ConfigError("a sweep needs --sweep-nominal, --sweep-reconsidered and --sweep-taus.",
-                                  key="--sweep-taus")
+                raise ConfigError("a sweep needs --sweep-nominal, --sweep-reconsidered and --sweep-taus "
+                                  "(or --sweep-family).", key="--sweep-taus")
             sweep = threshold_sweep(df, args.sweep_nominal, args.sweep_reconsidered,
                                     _floats(args.sweep_taus, "--sweep-taus"))
-        taus = {k: float(v) for k, v in _pairs(args.tau, "--tau", float).items()}  # type: ignore[arg-type]
+        taus = {name: float(m.tau) for name in methods if (m := try_parse(name)) is not None
+                and m.kind is MethodKind.UDAV and m.tau is not None}
+        taus.update({k: float(v) for k, v in _pairs(args.tau, "--tau", float).items()})  # type: ignore[arg-type]
         table = T.planner_table(df, methods, ctx, taus=taus, sweep=sweep, extra=extra)
     elif args.table == "physical":
         table = T.physical_table(df, methods, ctx, pathguide=args.pathguide, extra=extra)

@@ -1,18 +1,20 @@
-# A shrunken demo for CI: the 24-frame test flight and a 2-epoch narrow SegFormer.
+# A shrunken demo for CI: the 24-frame test flight (every frame labelled, so the narrow
+# SegFormer has 22 training frames) and a 4-epoch model that learns enough for every
+# planner to plan: its test-frame cost maps leave the background traversable.
 name: demo-tiny
 out_dir: runs/demo-tiny
 flights:
   - name: S1
-    synthetic: {seed: 7, tiny: true}
+    synthetic: {seed: 7, tiny: true, options: {label_all_frames: true}}
     n_test_frames: 2
-split: {block_size: 1, seed: 0, val_fraction: 0.0}
+split: {block_size: 1, val_fraction: 0.0}
 segmentation:
   enabled: true
   source: predicted
   config:
     name: segformer-tiny
     model: {family: segformer, variant: b0, hidden_sizes: [16, 32, 80, 128], decoder_hidden_size: 64}
-    train: {epochs: 2, batch_size: 4, crop_size: 96, crops_per_frame: 2, lr: 0.003, progress: false}
+    train: {epochs: 4, batch_size: 8, crop_size: 96, crops_per_frame: 4, lr: 0.004, progress: false}
     infer: {mode: slide, window: 160, batch_size: 2}
 planners:
   classical_udav: {enabled: true, k: 4, k_ref: 3, taus: [0.02, 0.05, 0.1], tau: 0.05}

@@ -6,7 +6,7 @@ flights:
   - name: S1
     synthetic: {seed: 0}          # 80 frames of 960x540, 15 annotated frames, 75 queries
     n_test_frames: 4
-split: {block_size: 2, seed: 0, val_fraction: 0.15}   # blocks of 2 annotated frames
+split: {block_size: 2, val_fraction: 0.15}   # blocks of 2 annotated frames (seed: seeds.split)
 segmentation:
   enabled: true
   source: predicted               # cost maps from the trained model, as in the paper

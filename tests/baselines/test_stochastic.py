@@ -38,7 +38,7 @@ def test_implements_the_sampler_protocol():
         assert a.ok and a.xy_px.shape == (16, 2)
         np.testing.assert_allclose(a.xy_px[0], [5, 5])
         np.testing.assert_allclose(a.xy_px[-1], [60, 5])
-    assert batch.latency_s > 0 and batch.meta["producer_hash"] == sampler.producer_hash
+    assert batch.latency_s > 0 and batch.meta["settings_hash"] == sampler.settings_hash
 
 
 @pytest.mark.parametrize("mode", ["class_draw", "lognormal"])
@@ -120,7 +120,7 @@ def test_callable_probability_source():
         calls.append(q.frame_id)
         return _probs()
 
-    sampler = StochasticAStarSampler(source)
+    sampler = StochasticAStarSampler(source, digest=lambda q: f"probs-{q.frame_id}")
     sampler.sample(_query(), 2, seed=0)
     sampler.sample(_query(), 2, seed=1)
     assert calls == ["f1"]  # cached per frame

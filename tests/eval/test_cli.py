@@ -55,3 +55,38 @@ def test_cli_user_errors_exit_1(dataset: tuple[Path, Path], tmp_path: Path,
     assert main(["tables", "--scores", str(tmp_path / "nowhere"), "--table", "summary",
                  "--out", str(tmp_path)]) == 1
     assert "per_query.csv not found" in capsys.readouterr().err
+
+
+def test_tables_and_figures_read_rows_labels_and_taus_from_method_names(dataset: tuple[Path, Path],
+                                                                         tmp_path: Path) -> None:
+    """Without --method, the planner table lists every scored method in the paper's order with
+    its label, takes each UDAV method's tau from its name, and --sweep-family finds the sweep."""
+    import json
+
+    refs, preds = dataset
+    rename = {"good": "astar_medoid_k5", "bad": "astar", "udav": "astar_udav_tau0.30"}
+    lines = []
+    for ln in preds.read_text().splitlines():
+        rec = json.loads(ln)
+        rec["method"] = rename[rec["method"]]
+        lines.append(json.dumps(rec))
+        if rec["method"] == "astar_udav_tau0.30":
+            lines.append(json.dumps({**rec, "method": "astar_udav_tau0.60"}))
+    named = tmp_path / "named.jsonl"
+    named.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "scores"
+    assert main(["score", "--predictions", str(named), "--references", str(refs), "--out", str(out)]) == 0
+    tabs = tmp_path / "tables"
+    assert main(["tables", "--scores", str(out), "--table", "planner", "--out", str(tabs),
+                 "--sweep-family", "astar"]) == 0
+    md = (tabs / "planner_comparison.md").read_text()
+    rows = [ln.split("|")[1].strip() for ln in md.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert rows[1:5] == ["SegFormer + A*", "Classical medoid (K=5)", "Classical UDAV (τ=0.3)",
+                         "Classical UDAV (τ=0.6)"]
+    assert "UDAV, τ=0.30" in md and "UDAV, τ=0.60" in md  # the sweep rows
+    png = tmp_path / "sweep.png"
+    assert main(["figures", "--scores", str(out), "--figure", "sweep", "--family", "astar",
+                 "--out", str(png)]) == 0
+    assert png.stat().st_size > 5000
+    assert main(["figures", "--scores", str(out), "--figure", "sweep", "--family", "qwen",
+                 "--out", str(png)]) == 1  # no qwen methods: one clear line, exit 1

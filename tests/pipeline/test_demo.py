@@ -1,18 +1,16 @@
-"""End to end: the shrunken demo config through the real CLI, kill-and-resume, bad configs.
+"""End to end: the shrunken demo config through the real CLI, bad configs, backend failures.
 
-The tiny demo (24 frames of 480x270, a narrow 2-epoch SegFormer) runs every stage of
+The tiny demo (24 frames of 480x270, a narrow 4-epoch SegFormer) runs every stage of
 `udav run` for real: registration, executed tracks, segmentation training, cost maps,
-A*, classical UDAV, scoring and the report.
+A*, classical UDAV, scoring and the report (``tiny_run``, tests/pipeline/conftest.py).
+Reruns, mutations and kills: tests/pipeline/test_run_contract.py.
 """
 
 from __future__ import annotations
 
-import os
 import shutil
 import socket
 import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import pandas as pd
@@ -23,21 +21,6 @@ from pipeline.commands.demo import demo_config_path
 from scenes.io import read_json
 
 pytestmark = pytest.mark.slow
-
-TABLES = ("actual_ugv_comparison.csv", "main_planner_comparison.csv")
-
-
-def _tables(run: Path) -> dict[str, str]:
-    return {t: "\n".join(ln for ln in (run / "report" / "tables" / t).read_text().splitlines()
-                         if not ln.startswith("#")) for t in TABLES}
-
-
-@pytest.fixture(scope="session")
-def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("demo") / "run"
-    assert main(["demo", "--config", "demo-tiny", "--out", str(out)]) == 0
-    return out
-
 
 def test_tiny_demo_writes_report_from_its_own_outputs(tiny_run: Path) -> None:
     assert (tiny_run / "report.md").is_file() and (tiny_run / "report.html").is_file()
@@ -63,7 +46,7 @@ def test_rerun_skips_everything_and_dry_run_explains(tiny_run: Path, capsys: pyt
                                                      ) -> None:
     assert main(["demo", "--config", "demo-tiny", "--out", str(tiny_run), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert out.count("up to date") >= 8 and "[run " not in out
+    assert out.count("up to date") == 10 and "[run " not in out
 
 
 def _free_port() -> int:
@@ -72,36 +55,18 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-KILLER = textwrap.dedent("""
-    import os, signal, sys
-    import baselines.stochastic as st
-    calls = {"n": 0}
-    orig = st.StochasticAStarSampler.sample
-    def sample(self, *a, **k):
-        calls["n"] += 1
-        if calls["n"] == int(os.environ["KILL_AT"]):
-            os.kill(os.getpid(), signal.SIGKILL)   # a real kill: no cleanup, no flush
-        return orig(self, *a, **k)
-    st.StochasticAStarSampler.sample = sample
-    from pipeline.cli import main
-    sys.exit(main(["demo", "--config", "demo-tiny", "--out", sys.argv[1]]))
-""")
-
-
-def test_killed_during_planning_resumes_to_identical_tables(tiny_run: Path, tmp_path: Path) -> None:
-    run = tmp_path / "run"
-    shutil.copytree(tiny_run, run)
-    for stage in ("plan_cudav", "score", "report"):
-        shutil.rmtree(run / stage)
-    env = {**os.environ, "KILL_AT": "10"}  # inside the second batch of 8 queries
-    proc = subprocess.run([sys.executable, "-c", KILLER, str(run)], env=env, capture_output=True,
-                          text=True, timeout=600, cwd=Path(__file__).resolve().parents[2])
-    assert proc.returncode == -9, proc.stderr[-2000:]
-    partial = (run / "plan_cudav" / "cudav_S1.jsonl").read_text().splitlines()
-    assert 0 < len(partial) < 10 * 5  # the first batch was kept, the rest was lost with the kill
-    assert not (run / "plan_cudav" / "_stage.json").exists()
-    assert main(["demo", "--config", "demo-tiny", "--out", str(run)]) == 0
-    assert _tables(run) == _tables(tiny_run)
+def test_every_planner_plans_for_real(tiny_run: Path) -> None:
+    """The CI demo exercises A* and classical UDAV on cost maps that leave the ground
+    traversable: every query of every planner ends ok (the 10 test queries of 2 frames)."""
+    astar = read_json(tiny_run / "plan_astar" / "_stage.json")["summary"]
+    assert astar["astar"]["status"] == {"ok": 10} and astar["human"]["records"] == 10
+    cudav = read_json(tiny_run / "plan_cudav" / "_stage.json")["summary"]["S1"]
+    assert set(cudav["status"]) == {"astar_medoid_k4", "astar_udav_tau0.02", "astar_udav_tau0.05",
+                                    "astar_udav_tau0.10"}
+    assert all(c == {"ok": 10} for c in cudav["status"].values()), cudav["status"]
+    assert 0 < cudav["reconsidered"]["astar_udav_tau0.02"] <= 10
+    pq = pd.read_csv(tiny_run / "score" / "executed" / "per_query.csv")
+    assert pq.loc[pq["method"] == "astar", "scored"].all()
 
 
 def test_bad_configs_give_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

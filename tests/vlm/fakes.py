@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenes.frames import PlanningQuery
+from scenes.io import stable_hash
 from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 
 
@@ -44,6 +45,12 @@ class FakeSampler:
     reconsider_calls: list[tuple[str, UncertainRegion]] = field(default_factory=list)
     greedy_calls: list[str] = field(default_factory=list)
     fail_after: int | None = None  # raise KeyboardInterrupt on this many total calls
+
+    def fingerprint(self, query: PlanningQuery) -> str:
+        """Everything scripted for ``query`` (the planner protocol's required provenance)."""
+        qid = query.query_id
+        return stable_hash(self.name, self.n, self.sigma.get(qid), self.sigma_ref.get(qid),
+                           self.n_invalid.get(qid), self.n_invalid_ref.get(qid), self.offset_ref)
 
     def _tick(self) -> None:
         total = len(self.sample_calls) + len(self.reconsider_calls) + len(self.greedy_calls)

@@ -35,18 +35,18 @@ def test_plan_vlm_on_the_sample_flight_over_http(sample_flight, tmp_path, capsys
         assert main(argv) == 0  # rerun: up to date, no requests
         assert len(srv.requests) == n_requests
     printed = capsys.readouterr().out
-    assert "udav_tau0.00" in printed and "up to date" in printed
+    assert "qwen_udav_tau0.00" in printed and "up to date" in printed
     recs = read_predictions(out)
     qids = {r.query_id for r in recs}
-    assert {r.method for r in recs} == {"qwen_medoid_k3", "udav_tau0.00", "udav_tau100.00"}
+    assert {r.method for r in recs} == {"qwen_medoid_k3", "qwen_udav_tau0.00", "qwen_udav_tau100.00"}
     assert len(recs) == 3 * len(qids)
     # every query reconsidered at tau 0 (noisy answers), none at tau 100: one pass, n + n requests
     assert n_requests == 2 * len(qids)
     for r in recs:
         assert r.ok and r.waypoints.shape == (16, 2)
-        if r.method == "udav_tau0.00":
+        if r.method == "qwen_udav_tau0.00":
             assert r.extra["stage"] == "reconsidered" and r.decision == "keep"
-        if r.method == "udav_tau100.00":
+        if r.method == "qwen_udav_tau100.00":
             assert r.extra["stage"] == "initial"
     manifest = json.loads((tmp_path / "vlm.jsonl.manifest.json").read_text())
     assert manifest["mode"] == "udav" and manifest["model_ids"]["vlm"] == "openai:qwen-test"

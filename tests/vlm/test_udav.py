@@ -130,7 +130,7 @@ def test_record_keeps_everything_and_round_trips(tmp_path):
     s = FakeSampler(sigma={q.query_id: 10.0}, sigma_ref={q.query_id: 1.0})
     cfg = UdavConfig(taus=(0.05, 5.0))
     recs = records_for("udav", s, cfg, [q])[0]
-    assert [r.method for r in recs] == ["fake_medoid_k5", "udav_tau0.05", "udav_tau5.00"]
+    assert [r.method for r in recs] == ["fake_medoid_k5", "fake_udav_tau0.05", "fake_udav_tau5.00"]
     low, high = recs[1], recs[2]
     assert len(low.samples) == 5 and low.u_max == recs[0].u_max
     assert low.extra["region"]["first"] <= low.extra["region"]["peak"]
@@ -204,19 +204,40 @@ def test_config_validation():
         plan_queries(FakeSampler(), [], "x.jsonl", mode="fast")  # type: ignore[arg-type]
 
 
-def test_changed_configuration_is_not_mixed_into_an_existing_file(tmp_path):
+def _without_timings(path):
+    return [{k: v for k, v in r.to_json().items() if k not in ("latency_s", "latencies_s")}
+            for r in read_predictions(path)]
+
+
+def test_changed_configuration_replaces_stale_records_and_never_mixes(tmp_path):
     qs = [make_query(i) for i in range(2)]
     out = tmp_path / "pred.jsonl"
     plan_queries(FakeSampler(), qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,)), progress=False)
-    # a different seed changes every result: refuse before calling the sampler
+    before = {(r.query_id, r.method): r.producer["hash"] for r in read_predictions(out)}
+    # a different seed changes every result: the old records are stale, dropped and redone
     again = FakeSampler()
-    with pytest.raises(ConfigError, match="another configuration"):
-        plan_queries(again, qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,), seed=1), progress=False)
-    assert again.sample_calls == []
+    summary = plan_queries(again, qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,), seed=1), progress=False)
+    assert summary.n_stale == 4 and summary.n_records == 4
+    assert again.sample_calls == [q.query_id for q in qs]
+    after = read_predictions(out)
+    assert len(after) == 4 and all(r.producer["seed"] == 1 for r in after)
+    assert all(before[(r.query_id, r.method)] != r.producer["hash"] for r in after)
+    fresh = tmp_path / "fresh.jsonl"
+    plan_queries(FakeSampler(), qs, fresh, mode="udav", cfg=UdavConfig(taus=(0.6,), seed=1), progress=False)
+    assert _without_timings(out) == _without_timings(fresh)  # equal to a run of the new config alone
+    # a changed sampler (its fingerprint) makes only the affected query's records stale
+    sig = FakeSampler(sigma={qs[1].query_id: 3.0})
+    summary = plan_queries(sig, qs, out, mode="udav", cfg=UdavConfig(taus=(0.6,), seed=1), progress=False)
+    assert summary.n_stale == 2 and sig.sample_calls == [qs[1].query_id]
     # a new tau added to the sweep keeps the old records and adds the new method only
     plan_queries(FakeSampler(), qs, out, mode="udav", cfg=UdavConfig(taus=(0.6, 0.8)), progress=False)
     methods = sorted({r.method for r in read_predictions(out)})
-    assert methods == ["fake_medoid_k5", "udav_tau0.60", "udav_tau0.80"]
+    assert methods == ["fake_medoid_k5", "fake_udav_tau0.60", "fake_udav_tau0.80"]
+
+
+def test_taus_with_more_than_two_decimals_are_refused():
+    with pytest.raises(ConfigError, match="two decimals"):
+        UdavConfig(taus=(0.025,))
 
 
 def test_k10_consensus_baseline_and_sweep_records_feed_tune():
@@ -228,7 +249,7 @@ def test_k10_consensus_baseline_and_sweep_records_feed_tune():
     assert k10.method == "fake_medoid_k10" and len(k10.samples) == 10
     recs = [r for rs in records_for("udav", FakeSampler(sigma=sig, sigma_ref=sig),
                                     UdavConfig(taus=(0.05, 0.5)), qs) for r in rs]
-    sweep = sweep_from_records(recs)
+    sweep = sweep_from_records(recs, family="fake")
     assert sorted(sweep) == [0.05, 0.5] and set(sweep[0.5]) == {q.query_id for q in qs}
     refs = {q.query_id: line(q) for q in qs}
     choice = choose_tau(sweep, refs, [q.query_id for q in qs[:2]], [q.query_id for q in qs[2:]])

@@ -133,7 +133,7 @@ def test_comparison_table(trained) -> None:  # type: ignore[no-untyped-def]
         header = next(csv.reader(fh))
     assert {"condition", "dataset", "valid_pct", "ade", "mid_ade", "chamfer", "hausdorff"} <= set(header)
     preds = read_predictions(cfg.output_dir / "eval" / "D1_D2" / "predictions.jsonl")
-    assert len(preds) == 2 and all(p.method == "qwen_deterministic" for p in preds)
+    assert len(preds) == 2 and all(p.method == "qwen_det" for p in preds)
     assert all(p.ok or p.reason in REASONS for p in preds)
 
 

@@ -31,12 +31,13 @@ from numpy.typing import NDArray
 
 from scenes.frames import PlanningQuery
 from scenes.io import atomic_write_text, write_json
-from scenes.records import PredictionRecord, append_prediction, read_predictions
+from scenes.methods import Method
+from scenes.predlog import PredictionLog
+from scenes.records import PredictionRecord
 
 ScoreFn = Callable[[NDArray[np.float64], NDArray[np.float64]], Any]
 """``score_fn(pred_xy (N, 2), ref_xy (M, 2))`` -> a mapping / dataclass of named floats (px)."""
 
-METHOD = "qwen_deterministic"
 COMBINED = "combined"
 
 
@@ -109,34 +110,21 @@ def summarize(condition: str, dataset: str, records: Sequence[PredictionRecord],
 
 def plan_deterministic(sampler: Any, queries: Sequence[PlanningQuery], predictions: Path, *,
                        seed: int = 0, progress: bool = True) -> list[PredictionRecord]:
-    """Greedy Prompt 1 answer per query, appended to ``predictions``; finished queries are kept.
+    """Greedy Prompt 1 answer per query through the UDAV runner's predictions log.
 
-    A record already in the file with the same producer hash is reused, so a rerun makes
-    no model calls for them.
+    The records are the runner's ``<family>_det`` records (:mod:`scenes.methods`), so the
+    evaluator resumes, refuses stale records and repairs a torn line exactly as
+    ``udav plan vlm`` does; records of other queries in the file are kept.
     """
-    from tqdm.auto import tqdm
+    from vlm.runner import plan_queries
+    from vlm.udav import UdavConfig
 
-    producer = {"hash": sampler.fingerprint, "mode": "deterministic", "seed": seed}
-    done: dict[str, PredictionRecord] = {}
-    if predictions.is_file():
-        for rec in read_predictions(predictions):
-            if rec.producer.get("hash") == producer["hash"]:
-                done[rec.query_id] = rec
-    out = []
-    for q in tqdm(queries, desc="evaluate", disable=not progress):
-        if q.query_id in done:
-            out.append(done[q.query_id])
-            continue
-        batch = sampler.greedy(q, seed)
-        a = batch.attempts[0]
-        rec = PredictionRecord(q.query_id, METHOD, a.status if a.ok else "invalid",
-                               None if a.ok else (a.reason or "invalid"),
-                               None if a.xy_px is None else np.asarray(a.xy_px),
-                               latency_s=float(batch.latency_s), producer=producer,
-                               extra={"raw": a.raw, "tokens": batch.meta.get("tokens", {})})
-        append_prediction(predictions, rec)
-        out.append(rec)
-    return out
+    cfg = UdavConfig(seed=seed, n=sampler.config.n)
+    plan_queries(sampler, queries, predictions, mode="deterministic", cfg=cfg, progress=progress)
+    method = str(Method.det(sampler.name))
+    with PredictionLog(predictions) as log:
+        found = [log.get((q.query_id, method)) for q in queries]
+    return [r for r in found if r is not None]
 
 
 def make_sampler(model: str, adapter: Path | None, *, data_cfg: Any, load_in_4bit: bool,

@@ -1,0 +1,220 @@
+"""The predictions log: the one writer of every prediction file (DESIGN.md, run contract).
+
+A predictions JSONL holds one line per (query_id, method). Every planner that resumes
+(grid A*, the UDAV runner over any sampler, the fine-tuning evaluator) writes through
+:class:`PredictionLog`, which guarantees:
+
+* **locked**: one writer at a time (:func:`scenes.locks.output_lock`); a second gets
+  one line naming the holder's PID;
+* **append-only, fsync per batch**: a killed run loses at most the batch in flight;
+* **torn last line repaired**: a line cut short by a kill or a full disk (no final
+  newline, not a complete JSON object) is truncated away on open, never parsed; a
+  complete last record that only lacks its newline keeps it;
+* **no duplicate keys**: appending a key the file already holds is refused;
+* **the stale policy**: :meth:`PredictionLog.reconcile` takes the producer hash every
+  wanted (query, method) must carry now. A record with another hash is stale: it is
+  dropped (and counted) so the caller redoes it; old and new are never mixed.
+  Records of keys nobody asked for are kept (``drop_unlisted=False``, the CLI) or
+  dropped (``True``, a pipeline stage whose file must hold exactly its config's records);
+* **canonical order**: :meth:`PredictionLog.compact` rewrites the file in the caller's
+  query/method order once the work is done, so a resumed file equals a fresh one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+from scenes.errors import DataFormatError
+from scenes.io import atomic_write_text, dumps, iter_jsonl
+from scenes.locks import output_lock
+from scenes.records import PredictionRecord
+
+Key = tuple[str, str]
+"""(query_id, method)"""
+
+
+@dataclass(frozen=True)
+class ReconcileStats:
+    """What :meth:`PredictionLog.reconcile` found in the file.
+
+    Attributes:
+        kept: records whose producer hash is the current one (work not redone).
+        stale: records made with another producer hash (dropped, to be redone).
+        unlisted: records of keys not asked for, dropped (``drop_unlisted=True`` only).
+        repaired: a torn last line was cut off when the file was opened.
+    """
+
+    kept: int
+    stale: int
+    unlisted: int
+    repaired: bool
+
+    def as_dict(self) -> dict[str, int | bool]:
+        return {"kept": self.kept, "stale": self.stale, "unlisted": self.unlisted,
+                "torn_line_repaired": self.repaired}
+
+
+def check_output_file(path: Path, what: str = "predictions file") -> None:
+    """An output file path must not be a folder, and its folder must be writable."""
+    if path.is_dir():
+        raise DataFormatError(f"is a folder, but a {what} (JSONL) is expected here.", path=path,
+                              fix=f"give a file name, e.g. {path / 'predictions.jsonl'}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise DataFormatError(f"cannot create {path}: {parent} is a file.", path=parent,
+                              fix="choose an output inside a folder")
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise DataFormatError(f"folder {parent} is not writable.", path=path,
+                              fix="choose a writable output folder or fix its permissions")
+    if path.is_file() and not os.access(path, os.W_OK):
+        raise DataFormatError("file is not writable.", path=path,
+                              fix="fix its permissions or choose another output")
+
+
+def _complete_json(line: bytes) -> bool:
+    try:
+        return isinstance(json.loads(line), dict)
+    except ValueError:
+        return False
+
+
+class PredictionLog:
+    """A locked, append-only predictions JSONL (see the module docstring).
+
+    Use as a context manager::
+
+        with PredictionLog(path) as log:
+            stats = log.reconcile(expected_hashes, drop_unlisted=True)
+            for batch in work:
+                log.append(batch)
+            log.compact(order)
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._records: dict[Key, PredictionRecord] = {}
+        self._stack: ExitStack | None = None
+        self.repaired = False
+
+    # ------------------------------------------------------------------ lifetime
+    def __enter__(self) -> PredictionLog:
+        check_output_file(self.path)
+        stack = ExitStack()
+        stack.enter_context(output_lock(self.path))
+        self._stack = stack
+        try:
+            self._load()
+        except BaseException:
+            stack.close()
+            self._stack = None
+            raise
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._stack is not None:
+            self._stack.close()
+            self._stack = None
+
+    def _require_open(self) -> None:
+        if self._stack is None:
+            raise RuntimeError(f"PredictionLog({self.path}) is not open: use it in a with block")
+
+    def _load(self) -> None:
+        self._records = {}
+        if not self.path.is_file():
+            return
+        with self.path.open("rb+") as fh:
+            data = fh.read()
+            if data and not data.endswith(b"\n"):
+                cut = data.rfind(b"\n") + 1  # 0 when the only line is torn
+                if _complete_json(data[cut:]):
+                    fh.write(b"\n")  # a whole last record without its newline (e.g. written by hand)
+                else:
+                    fh.truncate(cut)  # cut short by a kill or a full disk
+                    self.repaired = True
+                fh.flush()
+                os.fsync(fh.fileno())
+        seen: dict[Key, int] = {}
+        for line, obj in iter_jsonl(self.path, "predictions file"):
+            rec = PredictionRecord.from_json(obj, path=self.path, line=line)
+            key = (rec.query_id, rec.method)
+            if key in seen:
+                raise DataFormatError(f"query {rec.query_id!r} for method {rec.method!r} already given "
+                                      f"on line {seen[key]}.", path=self.path, line=line,
+                                      fix="keep one prediction per query and method (delete one line)")
+            seen[key] = line
+            self._records[key] = rec
+
+    # ------------------------------------------------------------------ queries
+    def __contains__(self, key: object) -> bool:
+        return key in self._records
+
+    def __len__(self) -> int:
+        return len(self._records)
+
+    def get(self, key: Key) -> PredictionRecord | None:
+        return self._records.get(key)
+
+    def records(self) -> list[PredictionRecord]:
+        """All records in file order."""
+        return list(self._records.values())
+
+    # ------------------------------------------------------------------ changes
+    def reconcile(self, expected: Mapping[Key, str], *, drop_unlisted: bool = False) -> ReconcileStats:
+        """Apply the stale policy for the keys in ``expected`` (key -> current producer hash)."""
+        self._require_open()
+        stale = [k for k, r in self._records.items() if k in expected and r.producer.get("hash") != expected[k]]
+        unlisted = [k for k in self._records if k not in expected] if drop_unlisted else []
+        if stale or unlisted:
+            for k in (*stale, *unlisted):
+                del self._records[k]
+            self._rewrite()
+        kept = sum(1 for k in self._records if k in expected)
+        return ReconcileStats(kept, len(stale), len(unlisted), self.repaired)
+
+    def append(self, records: Iterable[PredictionRecord]) -> int:
+        """Append a batch of new records in one write and one fsync; returns how many."""
+        self._require_open()
+        batch = list(records)
+        keys: set[Key] = set()
+        for r in batch:
+            key = (r.query_id, r.method)
+            if key in self._records or key in keys:
+                raise DataFormatError(f"{r.query_id} ({r.method}) is already in the file.", path=self.path,
+                                      fix="this is a bug in the caller: check `key in log` before planning")
+            keys.add(key)
+        if not batch:
+            return 0
+        text = "".join(dumps(r.to_json()) + "\n" for r in batch)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        for r in batch:
+            self._records[(r.query_id, r.method)] = r
+        return len(batch)
+
+    def compact(self, order: Sequence[Key] = ()) -> None:
+        """Rewrite the file with the keys of ``order`` first, in that order, then the rest in file
+        order; a missing file is created empty, so every finished log exists on disk."""
+        self._require_open()
+        rank = {k: i for i, k in enumerate(order)}
+        keys = list(self._records)
+        pos = {k: i for i, k in enumerate(keys)}
+        new = sorted(keys, key=lambda k: (0, rank[k]) if k in rank else (1, pos[k]))
+        if new != keys or not self.path.is_file():
+            self._records = {k: self._records[k] for k in new}
+            self._rewrite()
+
+    def _rewrite(self) -> None:
+        atomic_write_text(self.path, "".join(dumps(r.to_json()) + "\n" for r in self._records.values()))
