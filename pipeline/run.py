@@ -20,7 +20,6 @@ keys and the stages it reads; its key chains theirs.
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -29,10 +28,11 @@ import numpy as np
 
 from pipeline.config import RunConfig
 from pipeline.layout import RunLayout
+from pipeline.report_stage import stage_report
 from pipeline.stages import WHOLE, Stage, StageContext, StageOutcome, outcomes_json, run_stages
 from scenes.errors import ConfigError, DataFormatError
 from scenes.frames import PlanningQuery
-from scenes.io import file_hash, stable_hash, to_jsonable, write_json
+from scenes.io import file_hash, stable_hash, to_jsonable, tree_signature, write_json
 from scenes.locks import output_lock
 from scenes.manifest import build_manifest
 from scenes.methods import GRID_ASTAR, Method
@@ -84,21 +84,13 @@ def stage_data(ctx: StageContext) -> dict[str, Any]:
 def flight_signatures(cfg: RunConfig) -> list[Any]:
     """What the data stage reads outside the run folder: (path, size, mtime) of every file of
     each real flight, so editing a flight's labels or frames changes every stage's key."""
-    out: list[Any] = []
-    for fl in cfg.flights:
-        if fl.path is None:
-            continue
-        files = []
-        for dirpath, _dirs, names in os.walk(fl.path, followlinks=True):
-            for n in names:
-                p = Path(dirpath) / n
-                try:
-                    st = p.stat()
-                except OSError:
-                    continue
-                files.append((str(p.relative_to(fl.path)), st.st_size, st.st_mtime_ns))
-        out.append([str(fl.path), sorted(files)])
-    return out
+    return [[str(fl.path), tree_signature(fl.path)] for fl in cfg.flights if fl.path is not None]
+
+
+def local_inputs(*paths: Any) -> list[Any]:
+    """Signatures of the local files or folders among ``paths`` (a classes file, pretrained
+    weights, a VLM or adapter folder); Hub ids and None enter the key through the config."""
+    return [[str(p), tree_signature(p)] for p in paths if p and Path(str(p)).exists()]
 
 
 def stage_split(ctx: StageContext) -> dict[str, Any]:
@@ -375,8 +367,6 @@ def stage_score(ctx: StageContext) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- assembly
 def build_stages(cfg: RunConfig) -> list[Stage]:
     """The stages of ``cfg``, each with its declared config keys and reads."""
-    from pipeline.report_stage import stage_report
-
     predicted = uses_predicted_classes(cfg)
     stages = [
         Stage("data", stage_data, config=("flights",), external=lambda: flight_signatures(cfg),
@@ -388,8 +378,10 @@ def build_stages(cfg: RunConfig) -> list[Stage]:
         Stage("tracks", stage_tracks, reads=("data", "split", "register"), description="executed UGV tracks"),
     ]
     if predicted:
+        seg_model = cfg.segmentation.config.get("model") or {}
         stages.append(Stage("segment", stage_segment,
                             config=("segmentation", "classes", "seeds.segmentation"),
+                            external=lambda: local_inputs(cfg.classes, seg_model.get("pretrained")),
                             reads=("data", "split"), description="train SegFormer, predict test frames"))
         stages.append(Stage("costmap", stage_costmap,
                             config=("costs", "segmentation.enabled", "segmentation.source"),
@@ -414,7 +406,9 @@ def build_stages(cfg: RunConfig) -> list[Stage]:
                             description="classical UDAV (stochastic A*)"))
         soft.append("plan_cudav")
     if cfg.planners.vlm.backend != "none":
+        sect = cfg.planners.vlm.config.get(cfg.planners.vlm.backend) or {}
         stages.append(Stage("plan_vlm", stage_plan_vlm, config=("planners.vlm",), reads=("data", "split"),
+                            external=lambda: local_inputs(sect.get("model"), sect.get("adapter")),
                             fresh_on_change=False, description=f"Qwen2.5-VL via {cfg.planners.vlm.backend}"))
         soft.append("plan_vlm")
     stages.append(Stage("score", stage_score, config=(WHOLE,),

@@ -157,6 +157,26 @@ def stable_hash(*parts: Any, length: int = 16) -> str:
     return h.hexdigest()[:length]
 
 
+def tree_signature(path: str | Path) -> list[Any]:
+    """(relative path, size, mtime_ns) of a file or of every file under a folder (symlinks
+    followed), sorted; [] when the path does not exist. A cheap stand-in for hashing inputs
+    of gigabytes (frames, weights): editing, replacing or touching a file changes it."""
+    root = Path(path)
+    if root.is_file():
+        st = root.stat()
+        return [[root.name, st.st_size, st.st_mtime_ns]]
+    out = []
+    for dirpath, _dirs, names in os.walk(root, followlinks=True):
+        for n in names:
+            p = Path(dirpath) / n
+            try:
+                st = p.stat()
+            except OSError:
+                continue
+            out.append([str(p.relative_to(root)), st.st_size, st.st_mtime_ns])
+    return sorted(out)
+
+
 def file_hash(path: str | Path, length: int = 16) -> str:
     h = hashlib.sha256()
     with Path(path).open("rb") as fh:

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from scenes.errors import DataFormatError
 from scenes.frames import parse_query_id
-from scenes.io import append_jsonl, iter_jsonl, write_jsonl
+from scenes.io import iter_jsonl, write_jsonl
 
 
 class Status(StrEnum):
@@ -214,8 +214,6 @@ def write_references(path: str | Path, records: Iterable[ReferenceRecord]) -> Pa
 
 
 def write_predictions(path: str | Path, records: Iterable[PredictionRecord]) -> Path:
+    """Write a whole predictions file at once (fixtures, exports). Planners that resume write
+    through :class:`scenes.predlog.PredictionLog` instead."""
     return write_jsonl(path, (r.to_json() for r in records))
-
-
-def append_prediction(path: str | Path, record: PredictionRecord) -> None:
-    append_jsonl(path, record.to_json())

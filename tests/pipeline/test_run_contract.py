@@ -283,3 +283,23 @@ def test_killed_run_resumes_to_identical_results(name: str, tiny_run: Path, tmp_
     assert main(["demo", "--config", "demo-tiny", "--out", str(run)]) == 0
     assert json.loads((run / stage / "_stage.json").read_text())["status"] == "done"
     assert_same(snapshot(run), snapshot(tiny_run))
+
+
+def test_editing_a_real_flight_changes_the_keys(tiny_run: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """A real flight is an input outside the run folder: its files' signature enters the data
+    stage's key, so an edited label (or frame) redoes everything downstream."""
+    flight = tmp_path / "S1"
+    shutil.copytree(tiny_run / "data" / "flights" / "S1", flight)
+    base = yaml.safe_load(demo_config_path("demo-tiny").read_text())
+    base["flights"] = [{"name": "S1", "path": str(flight), "n_test_frames": 2}]
+    cfg = tmp_path / "real.yaml"
+    cfg.write_text(yaml.safe_dump(base))
+    out = tmp_path / "run"
+    assert _ran(capsys, ["run", str(cfg), "--out", str(out), "--only", "data"])[2] == ["data"]
+    rc, planned, _ = _ran(capsys, ["run", str(cfg), "--out", str(out), "--dry-run"])
+    assert rc == 0 and "data" not in planned and planned[0] == "split"
+    label = sorted((flight / "labels").glob("*.json"))[0]
+    label.write_text(label.read_text().replace('"shapes"', '"shapes" ', 1))
+    rc, planned, _ = _ran(capsys, ["run", str(cfg), "--out", str(out), "--dry-run"])
+    assert planned == ALL_STAGES
