@@ -10,7 +10,7 @@ rerun keeps exactly the records whose fingerprint is current and redoes the rest
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -170,17 +170,36 @@ class GridAStarPlanner:
                                 producer=producer, extra=extra)
 
 
+def check_costmaps(planner: GridAStarPlanner, queries: Sequence[PlanningQuery],
+                   frame_sizes: Mapping[str, tuple[int, int]] | None = None) -> None:
+    """Before any record is written: every query frame's cost map loads and validates (no NaN,
+    no negative cost) and, when the frames' sizes are known, has its frame's size (a 100x100
+    map for a 480x270 frame would otherwise plan as "start_blocked"). Each map is read once
+    more when planned; the second read comes from the page cache."""
+    from scenes.validate import check_costmap_shape
+
+    for fid in dict.fromkeys(q.frame_id for q in queries):
+        grid = planner.costmaps.grid(fid)
+        if grid is not None and frame_sizes is not None and fid in frame_sizes:
+            path = planner.costmaps.path(fid)
+            assert path is not None
+            check_costmap_shape(path, grid.shape, frame_sizes[fid])
+
+
 def plan_queries(planner: GridAStarPlanner, queries: Iterable[PlanningQuery], out: str | Path, *,
-                 drop_unlisted: bool = False, progress: bool = True) -> PlanSummary:
+                 drop_unlisted: bool = False, progress: bool = True,
+                 frame_sizes: Mapping[str, tuple[int, int]] | None = None) -> PlanSummary:
     """Plan every query into the predictions log ``out`` (resumable, see the module docstring).
 
     Records of ``out`` whose fingerprint is current are kept; stale ones are dropped and
     replanned. ``drop_unlisted`` also drops records of queries not given (a pipeline stage).
-    Records are appended (and fsynced) once per frame.
+    Records are appended (and fsynced) once per frame. The cost maps are checked first
+    (:func:`check_costmaps`), so a bad one stops the run before anything is written.
     """
     from tqdm import tqdm
 
     qs = list(queries)
+    check_costmaps(planner, qs, frame_sizes)
     counts: dict[str, int] = {}
     planned = skipped = 0
     with PredictionLog(out) as log:
@@ -229,5 +248,10 @@ def plan_flight(flight: Any, out: Any, settings: PlanSettings | None = None, *,
                 raise DataFormatError(f"frames {sorted(unknown)} are not in flight {fd.name!r}.",
                                       path=fd.root, fix="give frame ids listed in frames.csv")
             queries = [q for q in queries if q.frame_id in wanted]
+    from scenes.validate import check_image_file
+
     planner = GridAStarPlanner(CostmapSource(costmap_dir, costmap_file), settings, family)
-    return plan_queries(planner, queries, out, drop_unlisted=drop_unlisted, progress=progress)
+    sizes = {q.frame_id: check_image_file(q.image_path) for q in {q.frame_id: q for q in queries}.values()
+             if q.image_path is not None}
+    return plan_queries(planner, queries, out, drop_unlisted=drop_unlisted, progress=progress,
+                        frame_sizes=sizes)

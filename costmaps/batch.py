@@ -54,6 +54,14 @@ def read_probs_npz(path: str | Path, classes: tuple[str, ...]) -> np.ndarray:
     return probs
 
 
+def _sound_npy(path: Path) -> bool:
+    """The .npy header reads and the file holds all its data (a damaged map is rebuilt, not skipped)."""
+    try:
+        return bool(np.load(path, mmap_mode="r", allow_pickle=False).ndim == 2)
+    except (OSError, ValueError, EOFError):
+        return False
+
+
 def read_mask_png(path: str | Path) -> np.ndarray:
     from scenes.images import imread_unchanged
 
@@ -141,7 +149,7 @@ def build_costmaps(out_dir: str | Path, config: CostConfig, *, source: Source = 
         side = target.with_suffix(".json")
         if target.is_file() and side.is_file():
             meta = read_json(side).get("meta", {})
-            if meta.get("producer_hash") == producer and all(
+            if meta.get("producer_hash") == producer and _sound_npy(target) and all(
                     (out / f"{fid}.{f}").is_file() for f in fmts):
                 done.append(BuiltCostMap(fid, target, True))
                 continue

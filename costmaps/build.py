@@ -226,13 +226,31 @@ def cost_from_probs(probs: ArrayLike, config: CostConfig | None = None, *, soft:
                    meta={"source": "probs", "soft": soft, **(meta or {})})
 
 
+def _unknown_label_error(index: int, label: str, mapped: str, config: CostConfig, *,
+                         path: str | Path | None = None) -> DataFormatError:
+    """Shape ``index`` has a label (``label``, after ``costs.label_mapping``: ``mapped``) that
+    is no class of ``config``: the error names the config keys a user sets, not Python
+    arguments."""
+    renamed = f" (mapped from {label!r} by costs.label_mapping)" if mapped != label else ""
+    return DataFormatError(
+        f"shape {index}: label {mapped!r}{renamed} is not a class; expected one of "
+        f"{', '.join(config.classes)}.", path=path,
+        fix=f"map it in the cost config, e.g. costs.label_mapping: {{{mapped}: <class>}} "
+            f"(or {{{mapped}: null}} to drop it), or set costs.unknown_labels: ignore; in a "
+            "`udav costmap --config` file these keys are top-level (label_mapping, "
+            "unknown_labels)")
+
+
 def mask_from_polygons(shapes: list[tuple[str, Any]], height: int, width: int,
                        config: CostConfig | None = None) -> NDArray[np.uint8]:
     """Rasterise (class name, shapely geometry) pairs in pixel coordinates to a class mask.
 
     Uses :func:`rasterio.features.rasterize` with the pixel-centre convention of
     :mod:`scenes.coords` (a pixel is inside when its centre is); later shapes paint over
-    earlier ones, uncovered pixels are class 0 (background). Returns (H, W) uint8.
+    earlier ones, uncovered pixels are class 0 (background). Names go through
+    ``config.label_mapping`` first (a null value drops the shape); a name that is then no
+    class raises :class:`DataFormatError` unless ``config.unknown_labels`` is "ignore".
+    Returns (H, W) uint8.
     """
     from rasterio.features import rasterize as rio_rasterize
     from rasterio.transform import Affine
@@ -240,11 +258,14 @@ def mask_from_polygons(shapes: list[tuple[str, Any]], height: int, width: int,
     config = config or CostConfig()
     ids = {n: i for i, n in enumerate(config.classes)}
     pairs = []
-    for i, (name, geom) in enumerate(shapes):
+    for i, (raw, geom) in enumerate(shapes):
+        name = config.label_mapping.get(raw, raw)
+        if name is None:  # dropped by costs.label_mapping
+            continue
         if name not in ids:
             if config.unknown_labels == "ignore":
                 continue
-            raise DataFormatError(f"shape {i}: class {name!r} not in {list(config.classes)}.")
+            raise _unknown_label_error(i, raw, name, config)
         if geom is None or geom.is_empty:
             continue
         pairs.append((geom, ids[name]))
@@ -270,10 +291,16 @@ def cost_from_labelme(json_path: str | Path, config: CostConfig | None = None, *
                       gsd_m: float | None = None, frame_id: str = "") -> CostMap:
     """A LabelMe annotation -> :class:`CostMap` (rasterised by :func:`scenes.labelme.rasterize`,
     which repairs self-intersecting polygons with shapely), with ``config.label_mapping``."""
-    from scenes.labelme import rasterize
+    from scenes.labelme import rasterize, read_labelme
 
     config = config or CostConfig()
-    mask = rasterize(json_path, config.classes, unknown=config.unknown_labels,
-                     mapping=config.label_mapping)
+    doc = read_labelme(json_path)
+    mapping = dict(config.label_mapping)
+    if config.unknown_labels == "error":  # checked here so the fix names the config keys
+        for index, shape in enumerate(doc.shapes):
+            mapped = mapping.get(shape.label, shape.label)
+            if mapped is not None and mapped not in config.classes:
+                raise _unknown_label_error(index, shape.label, mapped, config, path=doc.path)
+    mask = rasterize(doc, config.classes, unknown=config.unknown_labels, mapping=mapping)
     return cost_from_mask(mask, config, gsd_m=gsd_m, frame_id=frame_id or Path(json_path).stem,
                           meta={"source": "labelme", "path": str(json_path)})

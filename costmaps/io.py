@@ -17,6 +17,7 @@ import json
 import math
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +27,9 @@ from scenes.errors import DataFormatError, MissingFileError
 from scenes.io import atomic_write_bytes, read_json, write_json
 
 LETHAL_NODATA = -1.0
+
+#: The fix of every unreadable or invalid cost map file.
+REBUILD_FIX = "rebuild it with `udav costmap` (a damaged map is rebuilt, not skipped)"
 
 
 def _sidecar(path: Path) -> Path:
@@ -50,21 +54,70 @@ def save_npy(cm: CostMap, path: str | Path) -> Path:
     return path
 
 
+def _unreadable(path: Path, what: str, detail: str = "") -> DataFormatError:
+    """The one error for a cost map file that cannot be read (empty, truncated, foreign)."""
+    try:
+        size = path.stat().st_size
+    except OSError:  # pragma: no cover - vanished between the check and the read
+        size = -1
+    state = "is empty (0 bytes)" if size == 0 else f"{what} ({size} bytes{', ' if detail else ''}" \
+        f"{detail[:160]})"
+    return DataFormatError(f"cost map {state}; expected a cost map written by `udav costmap`.",
+                           path=path, fix=REBUILD_FIX)
+
+
+def _checked_cost(arr: NDArray[Any], path: Path) -> NDArray[np.float32]:
+    """``arr`` as a float32 (H, W) cost grid, or a DataFormatError naming ``path`` and the
+    first bad cell (NaN, negative or -inf)."""
+    if arr.ndim != 2 or 0 in arr.shape:
+        raise DataFormatError(f"cost map must be a non-empty 2-D (H, W) array, got shape "
+                              f"{arr.shape}.", path=path, fix=REBUILD_FIX)
+    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.number) \
+            or np.issubdtype(arr.dtype, np.complexfloating):
+        raise DataFormatError(f"cost map must hold real numbers, got dtype {arr.dtype}.",
+                              path=path, fix=REBUILD_FIX)
+    cost = arr.astype(np.float32)
+    for bad, what in ((np.isnan(cost), "NaN"), (cost < 0, "a negative value")):
+        if bad.any():
+            r, c = (int(v) for v in np.argwhere(bad)[0])
+            shown = what if what == "NaN" else f"{what} ({float(cost[r, c])})"
+            raise DataFormatError(f"cost map has {shown} at (row {r}, col {c}) "
+                                  f"({int(bad.sum())} such cell(s)); expected finite costs >= 0 "
+                                  "and +inf for lethal cells.", path=path, fix=REBUILD_FIX)
+    return cost
+
+
 def load_npy(path: str | Path) -> CostMap:
     path = Path(path)
     if not path.is_file():
-        raise MissingFileError(path, "cost map (.npy)")
+        raise MissingFileError(path, "cost map (.npy)", "build it with `udav costmap`")
     try:
         arr = np.load(path, allow_pickle=False)
-    except ValueError as err:
-        raise DataFormatError(f"not a NumPy array file ({err}).", path=path) from None
+    except EOFError:
+        raise _unreadable(path, "is truncated (no array data)") from None
+    except (ValueError, OSError) as err:
+        if "pickle" in str(err):  # numpy's text would advise allow_pickle=: never for a cost map
+            raise _unreadable(path, "has no NumPy .npy header") from None
+        raise _unreadable(path, "is truncated or not a NumPy .npy array", str(err)) from None
+    if not isinstance(arr, np.ndarray):  # an .npz archive under an .npy name
+        arr.close()
+        raise DataFormatError("is an .npz archive, not a single .npy array; expected a (H, W) .npy "
+                              "cost map.", path=path, fix=REBUILD_FIX)
+    cost = _checked_cost(arr, path)
     meta = read_json(_sidecar(path), "cost map sidecar") if _sidecar(path).is_file() else {}
-    if arr.ndim != 2:
-        raise DataFormatError(f"cost map must be 2-D, got shape {arr.shape}.", path=path)
+    if not isinstance(meta, dict):
+        raise DataFormatError(f"cost map sidecar must be a JSON object, got "
+                              f"{type(meta).__name__}.", path=_sidecar(path), fix=REBUILD_FIX)
     tr = meta.get("transform")
-    return CostMap(arr.astype(np.float32), meta.get("gsd_m"), meta.get("class_table_hash", ""),
-                   meta.get("frame_id", ""), None if tr is None else tuple(tr), meta.get("crs"),
-                   dict(meta.get("meta") or {}))
+    try:
+        return CostMap(cost, meta.get("gsd_m"), meta.get("class_table_hash", ""),
+                       meta.get("frame_id", ""), None if tr is None else tuple(tr), meta.get("crs"),
+                       dict(meta.get("meta") or {}))
+    except (TypeError, ValueError) as err:  # a sidecar with values of the wrong type
+        if isinstance(err, DataFormatError) and err.path is not None:
+            raise
+        raise DataFormatError(f"bad metadata ({err}).", path=_sidecar(path),
+                              fix=REBUILD_FIX) from None
 
 
 def save_geotiff(cm: CostMap, path: str | Path) -> Path:
@@ -100,11 +153,13 @@ def load_geotiff(path: str | Path) -> CostMap:
     """Read a GeoTIFF written by :func:`save_geotiff` (or any single-band raster: its nodata
     cells become lethal)."""
     import rasterio
-    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+    from rasterio.errors import NotGeoreferencedWarning, RasterioError
 
     path = Path(path)
     if not path.is_file():
-        raise MissingFileError(path, "cost map (GeoTIFF)")
+        raise MissingFileError(path, "cost map (GeoTIFF)", "build it with `udav costmap`")
+    if path.stat().st_size == 0:
+        raise _unreadable(path, "is empty")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
@@ -116,17 +171,24 @@ def load_geotiff(path: str | Path) -> CostMap:
             georef = tags.get("UDAV_GEOREFERENCED", "1" if src.crs is not None else "0") == "1"
             transform = tuple(src.transform)[:6] if georef else None
             crs = src.crs.to_string() if (src.crs is not None and georef) else None
-    except RasterioIOError as err:
-        raise DataFormatError(f"cannot read raster ({err}).", path=path) from None
+    except (RasterioError, OSError, ValueError) as err:
+        raise _unreadable(path, "is truncated or not a GeoTIFF", str(err)) from None
     if nodata is not None:
-        data[data == np.float32(nodata)] = np.inf
-    gsd = tags.get("UDAV_GSD_M", "")
+        data[np.isnan(data) if math.isnan(nodata) else data == np.float32(nodata)] = np.inf
+    data = _checked_cost(data, path)
+    gsd_tag = tags.get("UDAV_GSD_M", "")
+    try:
+        gsd = float(gsd_tag) if gsd_tag else None
+    except ValueError:
+        raise DataFormatError(f"tag UDAV_GSD_M = {gsd_tag!r} is not a number.", path=path,
+                              fix=REBUILD_FIX) from None
     try:
         meta = json.loads(tags.get("UDAV_META", "{}"))
     except json.JSONDecodeError:
         meta = {}
-    return CostMap(data, float(gsd) if gsd else None, tags.get("UDAV_CLASS_TABLE_HASH", ""),
-                   tags.get("UDAV_FRAME_ID", ""), transform, crs, meta)
+    return CostMap(data, gsd, tags.get("UDAV_CLASS_TABLE_HASH", ""),
+                   tags.get("UDAV_FRAME_ID", ""), transform, crs,
+                   meta if isinstance(meta, dict) else {})
 
 
 def colorize(cost: NDArray[np.floating]) -> NDArray[np.uint8]:
@@ -166,7 +228,12 @@ def save_costmap(cm: CostMap, path: str | Path) -> Path:
 
 
 def load_costmap(path: str | Path) -> CostMap:
-    """Read a .npy or GeoTIFF cost map."""
+    """Read a .npy or GeoTIFF cost map.
+
+    Raises :class:`MissingFileError` when ``path`` is not a file and
+    :class:`DataFormatError` naming ``path`` when it cannot be read (empty, truncated, not
+    an array) or holds NaN / negative costs (with the first bad cell).
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".npy":

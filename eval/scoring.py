@@ -115,6 +115,12 @@ def load_predictions(paths: Sequence[str | Path]) -> list[SourcedPrediction]:
     seen: dict[tuple[str, str], tuple[Path, int]] = {}
     for p in paths:
         path = Path(p)
+        if path.is_dir():  # iter_jsonl would say "not found"
+            files = sorted(path.glob("*.jsonl"))
+            fix = (f"pass its prediction files: {' '.join(str(f) for f in files[:4])}" if files
+                   else "pass prediction JSONL files, e.g. <run>/plan_astar/astar_<flight>.jsonl")
+            raise DataFormatError("is a folder; expected a predictions JSONL file.", path=path,
+                                  fix=fix)
         for line, obj in iter_jsonl(path, "predictions file"):
             rec = PredictionRecord.from_json(obj, path=path, line=line)
             key = (rec.query_id, rec.method)

@@ -15,6 +15,20 @@ from collections.abc import Sequence
 import pipeline.commands as _commands
 from scenes import __version__
 from scenes.errors import ToolkitError
+from scenes.guard import guard_outputs
+
+
+def os_error_line(err: OSError) -> str:
+    """One line for an operating-system refusal about a file (permissions, full disk, a file
+    where a folder should be): what, which file, and the fix."""
+    fixes = {PermissionError: "fix the permissions or choose another output",
+             FileExistsError: "a file is in the way of a folder: move it or choose another output",
+             IsADirectoryError: "a folder is where a file is expected: give a file name",
+             NotADirectoryError: "a file is where a folder is expected: fix the path"}
+    fix = next((f for cls, f in fixes.items() if isinstance(err, cls)),
+               "free disk space" if err.errno == 28 else "check the path and the disk")
+    where = err.filename if err.filename2 is None else f"{err.filename} -> {err.filename2}"
+    return f"{where}: {err.strerror or type(err).__name__}. Fix: {fix}"
 
 
 def _command_modules() -> list[str]:
@@ -44,9 +58,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
+        with guard_outputs(args.outputs(args) if callable(getattr(args, "outputs", None)) else []):
+            return int(args.func(args) or 0)
     except ToolkitError as err:
         print(f"udav {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        if err.filename is None:
+            raise  # not about a file the user gave: a bug, keep the traceback
+        print(f"udav {args.command}: error: {os_error_line(err)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"udav {args.command}: interrupted; finished work is kept, rerun to resume.",

@@ -178,7 +178,32 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
         if vlm.backend == "openai" and not vcfg.openai.base_urls:
             raise ConfigError("backend 'openai' needs base URLs.", key="planners.vlm.config.openai.base_urls",
                               path=path, fix="e.g. base_urls: ['http://127.0.0.1:8000/v1']")
-    return replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
+    resolved = replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
+    validate_sections(resolved, path)
+    return resolved
+
+
+def validate_sections(cfg: RunConfig, path: Path | None) -> None:
+    """Build every nested config now (segmentation model and trainer, cost table, registration,
+    the classical sampler and UDAV settings), so a typo or a bad value is one line naming its full
+    key and the file before any stage runs, not an error after minutes of registration."""
+    from baselines.segmentation.config import config_from_mapping
+    from baselines.stochastic import StochasticConfig
+    from costmaps.config import CostConfig
+    from registration.config import SequenceConfig
+    from vlm.udav import UdavConfig
+
+    if cfg.segmentation.enabled:
+        config_from_mapping(dict(cfg.segmentation.config), path=path, prefix="segmentation.config.")
+    from_dict(CostConfig, dict(cfg.costs), path=path, prefix="costs.")
+    from_dict(SequenceConfig, dict(cfg.registration), path=path, prefix="registration.")
+    cu = cfg.planners.classical_udav
+    if cu.enabled:
+        from_dict(StochasticConfig, dict(cu.sampler), path=path, prefix="planners.classical_udav.sampler.")
+        try:
+            UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus))
+        except ConfigError as err:
+            raise err.within("planners.classical_udav.", path, ("k", "k_ref", "taus")) from None
 
 
 def _flight_json_name(root: Path) -> str:

@@ -32,6 +32,7 @@ from pipeline.report_stage import stage_report
 from pipeline.stages import WHOLE, Stage, StageContext, StageOutcome, outcomes_json, run_stages
 from scenes.errors import ConfigError, DataFormatError
 from scenes.frames import PlanningQuery
+from scenes.guard import check_output
 from scenes.io import file_hash, stable_hash, to_jsonable, tree_signature, write_json
 from scenes.locks import output_lock
 from scenes.manifest import build_manifest
@@ -55,6 +56,7 @@ def stage_data(ctx: StageContext) -> dict[str, Any]:
     from scenes.config import from_dict
     from scenes.flight import read_flight
     from scenes.synthetic import SyntheticConfig, generate_flight
+    from scenes.validate import validate_flight
 
     flights: dict[str, str] = {}
     summary: dict[str, Any] = {}
@@ -70,6 +72,7 @@ def stage_data(ctx: StageContext) -> dict[str, Any]:
             assert fl.path is not None
             root = fl.path
         fd = read_flight(root)
+        validate_flight(fd)  # real flights were checked with the cost table before the run
         if fd.name != fl.name:
             raise ConfigError(f"flight folder {root} is named {fd.name!r} in flight.json but "
                               f"{fl.name!r} in the run config.", key="flights.name",
@@ -425,7 +428,9 @@ def run(cfg: RunConfig, *, only: str | None = None, from_stage: str | None = Non
         dry_run: bool = False, log: Any = print) -> list[StageOutcome]:
     """Run (or explain with ``dry_run``) the stages of ``cfg`` in ``cfg.out_dir``."""
     layout = RunLayout(cfg.out_dir)
+    check_output(layout.root, "dir", what="run folder")
     stages = build_stages(cfg)
+    validate_inputs(cfg, log=log)
     if dry_run:
         return run_stages(layout, stages, cfg, only=only, from_stage=from_stage, dry_run=True, log=log)
     layout.root.mkdir(parents=True, exist_ok=True)
@@ -436,6 +441,26 @@ def run(cfg: RunConfig, *, only: str | None = None, from_stage: str | None = Non
         outcomes = run_stages(layout, stages, cfg, only=only, from_stage=from_stage, log=log)
         write_json(layout.stages_json, outcomes_json(outcomes))
     return outcomes
+
+
+def validate_inputs(cfg: RunConfig, *, log: Any = print) -> None:
+    """Check every real flight before any stage runs (``--dry-run`` too): frames decodable and
+    of one size matching flight.json, PathGuides and LabelMe shapes inside the image, every
+    label a class of the cost table. The run config itself was checked when it was loaded.
+    Synthetic flights are checked by the data stage that writes them."""
+    from scenes.flight import read_flight
+    from scenes.validate import validate_flight
+
+    costs = _cost_config(cfg.costs)
+    for fl in cfg.flights:
+        if fl.path is None:
+            continue
+        rep = validate_flight(read_flight(fl.path), class_names=costs.classes,
+                              label_mapping=costs.label_mapping, unknown_labels=costs.unknown_labels,
+                              progress=True)
+        h, w = rep.frame_size
+        log(f"[ok  ] inputs       {fl.name}: {rep.n_frames} frames {w}x{h}, {rep.n_labels} label files, "
+            f"{rep.n_pathguides} PathGuides")
 
 
 def model_ids(cfg: RunConfig) -> dict[str, str]:

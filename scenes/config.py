@@ -123,9 +123,9 @@ def from_dict(cls: type[T], data: dict[str, Any], *, path: str | Path | None = N
         raise ConfigError("required key missing.", key=f"{prefix}{missing[0]}", path=p)
     try:
         return cls(**kwargs)
+    except ConfigError as err:  # a __post_init__ names keys relative to its own class
+        raise err.within(prefix, p, fields) from None
     except (ValueError, TypeError) as err:
-        if isinstance(err, ConfigError):
-            raise
         raise ConfigError(str(err), path=p, key=prefix.rstrip(".") or None) from None
 
 

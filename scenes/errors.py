@@ -8,6 +8,7 @@ exits 1; any other exception is a bug and keeps its traceback.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -62,6 +63,8 @@ class ConfigError(ToolkitError, ValueError):
                  fix: str | None = None) -> None:
         self.path = path
         self.key = key
+        self.message = message
+        self.fix = fix
         text = _where(path, None)
         if key:
             text += f"key '{key}': "
@@ -69,6 +72,24 @@ class ConfigError(ToolkitError, ValueError):
         if fix:
             text += f" Fix: {fix}"
         super().__init__(text)
+
+
+    def within(self, prefix: str, path: str | Path | None, fields: Iterable[str] = ()) -> ConfigError:
+        """The same error seen from a containing config: its key placed under ``prefix`` and the
+        file filled in. A key that starts with one of the class's ``fields`` is relative to it;
+        one that repeats the end of the prefix (``clearance.units`` under ``costs.clearance.``)
+        is merged rather than doubled."""
+        if not self.key:
+            key = prefix.rstrip(".") or None
+        else:
+            parts, head = [p for p in prefix.split(".") if p], self.key.split(".")
+            if head[0] not in set(fields):
+                for n in range(min(len(parts), len(head)), 0, -1):
+                    if parts[-n:] == head[:n]:
+                        parts = parts[:-n]
+                        break
+            key = ".".join([*parts, self.key])
+        return ConfigError(self.message, path=self.path or path, key=key, fix=self.fix)
 
 
 class BackendError(ToolkitError, RuntimeError):

@@ -104,8 +104,14 @@ def iter_jsonl(path: str | Path, what: str = "JSONL file") -> Iterator[tuple[int
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, what)
-    with path.open(encoding="utf-8") as fh:
-        for lineno, raw in enumerate(fh, start=1):
+    with path.open("rb") as fh:
+        for lineno, raw_bytes in enumerate(fh, start=1):
+            try:
+                raw = raw_bytes.decode("utf-8")
+            except UnicodeDecodeError as err:
+                raise DataFormatError(f"not UTF-8 text (byte {raw_bytes[err.start]:#04x} at column "
+                                      f"{err.start + 1}).", path=path, line=lineno,
+                                      fix="repair or regenerate the file (JSONL is UTF-8)") from None
             if not raw.strip():
                 continue
             try:

@@ -518,8 +518,9 @@ def rasterize(
             raise DataFormatError(
                 f"shape {index}: label {label!r}{renamed} is not a class; classes are "
                 f"{', '.join(names)}.", path=doc.path,
-                fix=f"pass mapping={{{label!r}: '<class>'}} or unknown='ignore', or add the "
-                    "class to the labels file",
+                fix=f"map it in the config's label_mapping (costs.label_mapping for cost maps, "
+                    f"segmentation.config.data.label_mapping for training), e.g. {{{label}: <class>}}, "
+                    "or set unknown_labels: ignore there, or add the class to the classes file",
             )
         _paint(out, shape, ids[label], line_width_px, point_radius_px)
     return out

@@ -18,17 +18,29 @@ from scenes.errors import OutputLockedError
 
 
 def lock_path(target: str | Path) -> Path:
-    """The lock file of ``target``: ``.<name>.lock`` beside a file, ``.udav.lock`` inside a folder."""
-    target = Path(target)
-    if target.is_dir():
-        return target / ".udav.lock"
+    """The lock file of ``target`` (a file or a folder): ``.<name>.lock`` beside it, so the
+    output itself holds only what the command writes."""
+    target = Path(target).absolute()
     return target.parent / f".{target.name}.lock"
+
+
+_HELD: dict[str, int] = {}
+"""Lock files this process holds, with a nesting count: a command that locks its --out and then
+writes it through a PredictionLog takes the lock once, not twice against itself."""
 
 
 @contextmanager
 def output_lock(target: str | Path) -> Iterator[Path]:
-    """Hold the advisory lock of ``target`` for the duration of the block."""
+    """Hold the advisory lock of ``target`` for the duration of the block (re-entrant)."""
     path = lock_path(target)
+    key = os.path.realpath(path)
+    if _HELD.get(key):
+        _HELD[key] += 1
+        try:
+            yield path
+        finally:
+            _HELD[key] -= 1
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
     try:
@@ -39,9 +51,11 @@ def output_lock(target: str | Path) -> Iterator[Path]:
             raise OutputLockedError(target, holder and f"PID {holder}") from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        _HELD[key] = 1
         try:
             yield path
         finally:
+            del _HELD[key]
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)

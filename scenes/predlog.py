@@ -30,13 +30,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
-from scenes.errors import DataFormatError
+from scenes.errors import DataFormatError, OutputLockedError
+from scenes.guard import check_output
 from scenes.io import atomic_write_text, dumps, iter_jsonl
 from scenes.locks import output_lock
 from scenes.records import PredictionRecord
 
 Key = tuple[str, str]
 """(query_id, method)"""
+_OPEN: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -58,25 +60,6 @@ class ReconcileStats:
     def as_dict(self) -> dict[str, int | bool]:
         return {"kept": self.kept, "stale": self.stale, "unlisted": self.unlisted,
                 "torn_line_repaired": self.repaired}
-
-
-def check_output_file(path: Path, what: str = "predictions file") -> None:
-    """An output file path must not be a folder, and its folder must be writable."""
-    if path.is_dir():
-        raise DataFormatError(f"is a folder, but a {what} (JSONL) is expected here.", path=path,
-                              fix=f"give a file name, e.g. {path / 'predictions.jsonl'}")
-    parent = path.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if parent.exists() and not parent.is_dir():
-        raise DataFormatError(f"cannot create {path}: {parent} is a file.", path=parent,
-                              fix="choose an output inside a folder")
-    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
-        raise DataFormatError(f"folder {parent} is not writable.", path=path,
-                              fix="choose a writable output folder or fix its permissions")
-    if path.is_file() and not os.access(path, os.W_OK):
-        raise DataFormatError("file is not writable.", path=path,
-                              fix="fix its permissions or choose another output")
 
 
 def _complete_json(line: bytes) -> bool:
@@ -106,9 +89,14 @@ class PredictionLog:
 
     # ------------------------------------------------------------------ lifetime
     def __enter__(self) -> PredictionLog:
-        check_output_file(self.path)
+        check_output(self.path, "file", what="predictions file (JSONL)")
+        real = os.path.realpath(self.path)
+        if real in _OPEN:  # the file lock is re-entrant; two logs of one file in a process are not
+            raise OutputLockedError(self.path, f"PID {os.getpid()} (this process)")
         stack = ExitStack()
         stack.enter_context(output_lock(self.path))
+        _OPEN.add(real)
+        stack.callback(_OPEN.discard, real)
         self._stack = stack
         try:
             self._load()

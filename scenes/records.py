@@ -175,9 +175,26 @@ class PredictionRecord:
                    obj.get("latency_s"), dict(obj.get("producer") or {}), extra)
 
 
+#: Where a run keeps its references (``udav run`` layout), relative to the run folder.
+RUN_REFERENCES = ("split/references_pathguide.jsonl", "tracks/references_executed.jsonl")
+
+
+def _refuse_folder(path: Path, what: str, candidates: list[Path], example: str) -> None:
+    """``path`` is a folder given where a JSONL file is expected: say so, naming the files
+    among ``candidates`` (or ``example``) to pass instead."""
+    found = [str(c) for c in dict.fromkeys(candidates) if c.is_file()][:4]
+    fix = (f"pass the file itself, e.g. {' or '.join(found)}" if found
+           else f"pass the file itself, e.g. {example}")
+    raise DataFormatError(f"is a folder; expected a {what} JSONL file.", path=path, fix=fix)
+
+
 def read_references(path: str | Path, kind: str | None = None) -> list[ReferenceRecord]:
     """Read a references JSONL; duplicated (query_id, kind) pairs are an error."""
     path = Path(path)
+    if path.is_dir():
+        _refuse_folder(path, "references",
+                       [*(path / r for r in RUN_REFERENCES), *sorted(path.glob("references*.jsonl"))],
+                       " or ".join(f"<run>/{r}" for r in RUN_REFERENCES))
     out: list[ReferenceRecord] = []
     seen: dict[tuple[str, str], int] = {}
     for line, obj in iter_jsonl(path, "references file"):
@@ -195,6 +212,9 @@ def read_references(path: str | Path, kind: str | None = None) -> list[Reference
 def read_predictions(path: str | Path) -> list[PredictionRecord]:
     """Read a predictions JSONL; duplicated (query_id, method) pairs are an error."""
     path = Path(path)
+    if path.is_dir():
+        _refuse_folder(path, "predictions", sorted(path.glob("*.jsonl")),
+                       "<run>/plan_astar/astar_<flight>.jsonl")
     out: list[PredictionRecord] = []
     seen: dict[tuple[str, str], int] = {}
     for line, obj in iter_jsonl(path, "predictions file"):

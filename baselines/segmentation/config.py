@@ -246,9 +246,10 @@ def resolve_paths(cfg: SegmentationConfig, base: Path, *, out_dir: bool = True) 
 
 
 def config_from_mapping(data: dict[str, Any], *, path: Path | None = None,
-                        base: Path | None = None) -> SegmentationConfig:
-    """Build a config from a mapping; relative paths resolve against ``base`` when given."""
-    cfg = from_dict(SegmentationConfig, data, path=path)
+                        base: Path | None = None, prefix: str = "") -> SegmentationConfig:
+    """Build a config from a mapping; relative paths resolve against ``base`` when given;
+    ``prefix`` is where the mapping sits in a containing config (for error messages)."""
+    cfg = from_dict(SegmentationConfig, data, path=path, prefix=prefix)
     return resolve_paths(cfg, base, out_dir="out_dir" in data) if base is not None else cfg
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from scenes.guard import Output
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("astar", help="grid A* on cost maps (one prediction per query)",
@@ -33,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corner-cutting", action="store_true",
                    help="allow diagonal moves past lethal cells (as MCP_Geometric)")
     p.add_argument("--waypoints", type=int, default=16, help="resampled waypoints (default 16)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "file", "predictions file")])
 
 
 def run(args: argparse.Namespace) -> int:

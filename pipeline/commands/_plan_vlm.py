@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from scenes.guard import Output
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -36,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default=None, help="plan only queries of this split")
     p.add_argument("--frames", nargs="+", default=None, metavar="ID", help="only these frames")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "file", "predictions file")])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from scenes.guard import Output
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("costmap", help="build cost maps (class costs + clearance) per frame",
@@ -32,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gsd-m", type=float, default=None, help="metres per pixel (overrides flight.json)")
     p.add_argument("--format", nargs="+", choices=("npy", "tif", "png"), default=["npy"],
                    help="extra outputs besides .npy (tif = GeoTIFF, png = colour preview)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "cost-map folder")])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ from eval.outputs import find_config_value
 from eval.scoring import load_predictions, load_scores
 from eval.stats import threshold_sweep
 from scenes.errors import ConfigError, DataFormatError
+from scenes.guard import Output
 from scenes.images import read_rgb
 from scenes.methods import sweep_of
 from scenes.records import read_references
@@ -51,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--masks", type=Path, default=None, help="clearance: class-id masks folder")
     p.add_argument("--mask-source", default="segmentation", help="clearance: what --masks holds")
     p.add_argument("--costs", type=Path, default=None, help="clearance: cost table (costmaps CostConfig)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "file", "figure")])
 
 
 def _tau(args: argparse.Namespace, manifests: list) -> float:

@@ -55,8 +55,11 @@ def run(args: argparse.Namespace) -> int:
     def score(pred_xy, ref_xy):  # type: ignore[no-untyped-def]
         return score_pair(pred_xy, ref_xy, m=m)
 
-    result = run_finetune(cfg, score_fn=score, only_stage=args.stage, evaluate=not args.no_eval,
-                          config_path=args.config)
+    from scenes.guard import Output, guard_outputs
+
+    with guard_outputs([Output(Path(cfg.output_dir), "dir", "fine-tuning folder")]):
+        result = run_finetune(cfg, score_fn=score, only_stage=args.stage, evaluate=not args.no_eval,
+                              config_path=args.config)
     if not is_main_process():  # under accelerate launch / torchrun rank 0 reports
         return 0
     if result.table_csv is not None:

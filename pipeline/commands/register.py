@@ -10,6 +10,7 @@ from typing import Any
 from registration.config import RegistrationConfig, SequenceConfig
 from registration.stage import describe, register_folder
 from scenes.config import load_config
+from scenes.guard import Output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-cycle-checks", action="store_true", help="no (t, t+2) cycle-consistency checks")
     parser.add_argument("--no-masks", action="store_true", help="do not mask LabelMe moving objects")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "registration folder")])
 
 
 def build_config(args: argparse.Namespace) -> SequenceConfig:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from scenes.config import load_config
 from scenes.flight import read_flight
+from scenes.guard import Output
 from scenes.io import read_json
 from scenes.synthetic import GT_DIR, SyntheticConfig, generate_flight
 
@@ -26,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="the tests' tiny flight: 24 frames of 480x270 at 0.08 m/px")
     parser.add_argument("--config", type=Path, default=None,
                         help="YAML/JSON with SyntheticConfig keys (command-line options win)")
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "flight folder")])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from eval.outputs import write_score_dir
 from eval.scoring import INVALID_POLICIES, ScoreConfig, score_files
+from scenes.guard import Output, refuse_empty
 from scenes.io import read_json
 from scenes.records import REFERENCE_KINDS
 
@@ -25,6 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--invalid", choices=INVALID_POLICIES, default="exclude",
                    help="invalid predictions: exclude from errors (default) or score the straight "
                    "start-target line")
+    p.add_argument("--force", action="store_true",
+                   help="score even when a predictions file is empty, and let empty results replace old ones")
     p.add_argument("--run-manifest", type=Path, default=None, metavar="manifest.json",
                    help="the producing run's manifest.json, summarised in every table's notes")
     t = p.add_argument_group("traversability (issue 10): on when --flight or --masks is given")
@@ -44,12 +47,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--gsd-m", type=float, default=None, help="metres per pixel (default: flight.json)")
     t.add_argument("--route-tol-px", type=float, default=None,
                    help="route-set similarity: references of the frame ending within this of the target")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "score folder")])
+
+
+def _n_lines(path: Path) -> int:
+    if not path.is_file():
+        return 0
+    with path.open(encoding="utf-8", errors="replace") as fh:
+        return sum(1 for ln in fh if ln.strip())
 
 
 def run(args: argparse.Namespace) -> int:
     config = ScoreConfig(m=args.m, kind=args.kind, invalid=args.invalid)
+    for f in args.predictions:
+        if f.is_file():  # a missing file is reported by the reader
+            refuse_empty(_n_lines(f), "predictions", source=f, force=args.force)
     scored = score_files(args.predictions, args.references, config)
+    old = args.out / "per_query.csv"
+    refuse_empty(len(scored.per_query), "scored rows (no prediction matches a reference query)",
+                 source=args.predictions[0], existing=old, n_existing=max(_n_lines(old) - 1, 0),
+                 force=args.force)
     if args.flight or args.masks:
         scored = _with_traversability(scored, args)
     run_manifest = read_json(args.run_manifest, "run manifest") if args.run_manifest else None

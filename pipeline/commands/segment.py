@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from scenes.errors import ConfigError
+from scenes.guard import Output, guard_outputs
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -63,7 +64,8 @@ def _train(args: argparse.Namespace) -> int:
     from baselines.segmentation.train import train_segmentation
 
     cfg = _config(args)
-    result, test = train_segmentation(cfg, resume=not args.no_resume)
+    with guard_outputs([Output(Path(cfg.out_dir), "dir", "training run folder")]):
+        result, test = train_segmentation(cfg, resume=not args.no_resume)
     if int(os.environ.get("RANK", "0")) != 0:  # other DDP processes: the main one reports
         return 0
     print(f"trained {result.epochs_done} epochs -> {result.run_dir}")
@@ -201,5 +203,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stride", type=int, help="sliding-window stride (px)")
     p.add_argument("--no-overlays", action="store_true")
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_predict)
+    p.set_defaults(func=_predict, outputs=lambda a: [Output(Path(a.out), "dir", "prediction folder")])
     parser.set_defaults(func=lambda args: parser.print_help() or 0)

@@ -9,6 +9,7 @@ from eval import tables as T
 from eval.scoring import load_scores
 from eval.stats import threshold_sweep
 from scenes.errors import ConfigError
+from scenes.guard import Output
 from scenes.methods import HUMAN, MethodKind, sweep_of, try_parse
 from scenes.methods import labels as method_labels
 
@@ -69,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n-boot", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None, help="output file stem (default: the table's name)")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "tables folder")])
 
 
 def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-def]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from registration.stage import tracks_for
 from registration.tracks import TrackConfig
+from scenes.guard import Output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="PathGuide index of the queries (1 = the forward route the UGV drove; 0 = all)")
     parser.add_argument("--max-frames", type=int, default=TrackConfig.max_frames,
                         help="frames to follow after the planning frame")
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, outputs=lambda a: [Output(a.out, "file", "references file")])
 
 
 def run(args: argparse.Namespace) -> int:

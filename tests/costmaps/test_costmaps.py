@@ -262,3 +262,107 @@ def test_build_costmaps_from_sample_flight(sample_flight: Path, tmp_path: Path):
     assert built and all(not b.skipped for b in built)
     cm = load_costmap(built[0].path)
     assert cm.gsd_m is not None and cm.lethal.any() and np.isfinite(cm.cost).any()
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".tif"])
+@pytest.mark.parametrize("cut", [0, 5, 60, -7])
+def test_empty_or_truncated_costmap_is_a_data_format_error(tmp_path: Path, suffix: str, cut: int):
+    path = save_costmap(_sample_map(False), tmp_path / f"m{suffix}")
+    data = path.read_bytes()
+    if suffix == ".tif" and cut == -7:
+        cut = len(data) // 2  # the TIFF directory sits at the end: cut into the pixel data
+    path.write_bytes(data[:cut])
+    with pytest.raises(DataFormatError) as err:
+        load_costmap(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: cost map ") and "\n" not in msg
+    assert "rebuild it with `udav costmap`" in msg
+    if cut == 0:
+        assert "is empty (0 bytes)" in msg
+    assert "allow_pickle" not in msg
+
+
+def test_npz_or_text_under_npy_name_is_a_data_format_error(tmp_path: Path):
+    path = tmp_path / "m.npy"
+    with path.open("wb") as fh:
+        np.savez(fh, cost=np.ones((3, 3)))
+    with pytest.raises(DataFormatError, match=r"m\.npy: is an \.npz archive"):
+        load_costmap(path)
+    path.write_text("hello")
+    with pytest.raises(DataFormatError, match=r"m\.npy: cost map has no NumPy \.npy header"):
+        load_costmap(path)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), -2.0, -math.inf])
+def test_costmap_file_with_nan_or_negative_names_the_file_and_cell(tmp_path: Path, bad: float):
+    cost = np.ones((4, 6), np.float32)
+    cost[2, 5] = bad
+    cost[3, 0] = bad
+    path = tmp_path / "m.npy"
+    np.save(path, cost)
+    what = "NaN" if math.isnan(bad) else "a negative value"
+    with pytest.raises(DataFormatError) as err:
+        load_costmap(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: cost map has {what}") and "(row 2, col 5)" in msg
+    assert "2 such cell(s)" in msg and "rebuild it with `udav costmap`" in msg
+
+
+@pytest.mark.filterwarnings("ignore::rasterio.errors.NotGeoreferencedWarning")
+def test_geotiff_with_nan_nodata_or_nan_cells(tmp_path: Path):
+    import rasterio
+
+    cost = np.ones((3, 4), np.float32)
+    cost[1, 2] = np.nan
+    for nodata, ok in ((float("nan"), True), (None, False)):
+        path = tmp_path / f"m{nodata}.tif"
+        with rasterio.open(path, "w", driver="GTiff", height=3, width=4, count=1, dtype="float32",
+                           nodata=nodata) as dst:
+            dst.write(cost, 1)
+        if ok:  # NaN is the nodata value: lethal
+            assert np.isinf(load_costmap(path).cost[1, 2])
+        else:
+            with pytest.raises(DataFormatError, match=rf"{path.name}: cost map has NaN at \(row 1, col 2\)"):
+                load_costmap(path)
+
+
+def _labelme(tmp_path: Path, label: str) -> Path:
+    doc = {"version": "5.2.1", "flags": {}, "imagePath": None, "imageData": None,
+           "imageHeight": 6, "imageWidth": 8,
+           "shapes": [{"label": "rock", "points": [[1, 1], [3, 1], [3, 3], [1, 3]],
+                       "shape_type": "polygon", "group_id": None, "flags": {}},
+                      {"label": label, "points": [[5, 1], [7, 1], [7, 3], [5, 3]],
+                       "shape_type": "polygon", "group_id": None, "flags": {}}]}
+    path = tmp_path / "f1.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_unknown_labelme_label_names_the_config_keys(tmp_path: Path):
+    path = _labelme(tmp_path, "stone")
+    with pytest.raises(DataFormatError) as err:
+        cost_from_labelme(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: shape 1: label 'stone' is not a class")
+    assert "costs.label_mapping: {stone: <class>}" in msg and "costs.unknown_labels: ignore" in msg
+    assert "mapping=" not in msg and "unknown='ignore'" not in msg
+    with pytest.raises(DataFormatError, match=r"label 'lava' \(mapped from 'stone' by costs\.label_mapping\)"):
+        cost_from_labelme(path, CostConfig(label_mapping={"stone": "lava"}))
+    # the keys the fix names do work
+    cm = cost_from_labelme(path, CostConfig(label_mapping={"stone": "rock"}))
+    assert np.isinf(cm.cost[1:4, 5:8]).all()
+    cm = cost_from_labelme(path, CostConfig(unknown_labels="ignore"))
+    assert np.isfinite(cm.cost[1:4, 5:8]).all() and np.isinf(cm.cost[1:4, 1:4]).all()
+
+
+def test_unknown_polygon_class_names_the_config_keys_and_mapping_applies():
+    poly = box(0.5, 0.5, 2.5, 2.5)
+    with pytest.raises(DataFormatError) as err:
+        mask_from_polygons([("rock", poly), ("lava", poly)], 5, 7)
+    msg = str(err.value)
+    assert msg.startswith("shape 1: label 'lava' is not a class")
+    assert "costs.label_mapping" in msg and "costs.unknown_labels: ignore" in msg
+    mask = mask_from_polygons([("lava", poly), ("ugv", box(3.5, 0.5, 4.5, 1.5))], 5, 7,
+                              CostConfig(label_mapping={"lava": "water", "ugv": None}))
+    assert (mask[1:3, 1:3] == WATER).all() and mask.sum() == 4 * WATER
+    assert not mask_from_polygons([("lava", poly)], 5, 7, CostConfig(unknown_labels="ignore")).any()

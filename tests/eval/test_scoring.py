@@ -90,3 +90,29 @@ def test_score_dir_roundtrip(dataset: tuple[Path, Path], tmp_path: Path) -> None
     assert manifests[0]["score_config"]["m"] == 12
     with pytest.raises(DataFormatError, match="more than one score folder"):
         load_scores([tmp_path / "out", tmp_path / "out"])
+
+
+def test_a_folder_for_references_or_predictions_says_folder(dataset: tuple[Path, Path],
+                                                            tmp_path: Path) -> None:
+    from scenes.records import read_predictions, read_references
+
+    refs, preds = dataset
+    run = tmp_path / "run"
+    (run / "split").mkdir(parents=True)
+    (run / "split" / "references_pathguide.jsonl").write_text(refs.read_text())
+    with pytest.raises(DataFormatError) as err:
+        score_files([preds], run)
+    msg = str(err.value)
+    assert msg.startswith(f"{run}: is a folder; expected a references JSONL file.")
+    assert "not found" not in msg and "\n" not in msg
+    assert f"Fix: pass the file itself, e.g. {run / 'split' / 'references_pathguide.jsonl'}" in msg
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DataFormatError, match=r"is a folder.*<run>/split/references_pathguide\.jsonl "
+                                              r"or <run>/tracks/references_executed\.jsonl"):
+        read_references(empty)
+    with pytest.raises(DataFormatError, match=r"is a folder; expected a predictions JSONL file.*"
+                                              + str(preds.name)):
+        score_files([preds.parent], refs)
+    with pytest.raises(DataFormatError, match=r"is a folder; expected a predictions JSONL file"):
+        read_predictions(empty)

@@ -381,10 +381,12 @@ def test_lock_is_released_after_the_block(tmp_path: Path):
 
 
 def test_lock_path_of_a_folder(tmp_path: Path):
-    """A folder target locks a hidden file inside it."""
-    assert lock_path(tmp_path) == tmp_path / ".udav.lock"
-    with output_lock(tmp_path) as p:
-        assert p == tmp_path / ".udav.lock" and p.is_file()
+    """A folder's lock sits beside it, so the folder holds only what the command writes."""
+    out = tmp_path / "run"
+    out.mkdir()
+    assert lock_path(out) == tmp_path / ".run.lock"
+    with output_lock(out) as p:
+        assert p == tmp_path / ".run.lock" and p.is_file() and list(out.iterdir()) == []
 
 
 # ------------------------------------------------------------------ file modes

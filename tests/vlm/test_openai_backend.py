@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,85 @@ def test_killed_run_resumes_and_a_rerun_makes_no_calls(frame_path, tmp_path):
     assert a.keys() == b.keys()
     for key in a:
         np.testing.assert_array_equal(a[key].waypoints, b[key].waypoints)
+
+
+class _StatusServer(ScriptedServer):
+    """Answers every request with one HTTP status; with ``echo_auth`` the body echoes the
+    request's Authorization header (as some proxies do)."""
+
+    def __init__(self, status: int, *, echo_auth: bool = False, **kw):
+        super().__init__(**kw)
+        self.status = status
+        self.echo_auth = echo_auth
+
+    def _handle(self, handler):
+        n = int(handler.headers.get("Content-Length", 0))
+        handler.rfile.read(n)
+        with self._lock:
+            self.requests.append({})
+        body = {"error": {"message": f"HTTP {self.status} from the test server"}}
+        if self.echo_auth:
+            auth = handler.headers.get("Authorization")
+            body["error"]["message"] = f"invalid credentials: Authorization: {auth}"
+            body["request_headers"] = {"authorization": auth}
+        self._send(handler, self.status, json.dumps(body).encode())
+
+
+def test_401_names_the_key_fix_and_never_prints_the_key(queries, monkeypatch):
+    key = "sk-live-9f8e7d6c5b4a"
+    monkeypatch.setenv("UDAV_TEST_KEY", key)
+    with _StatusServer(401, echo_auth=True) as srv:
+        backend = _backend(srv.url, api_key_env="UDAV_TEST_KEY")
+        with pytest.raises(BackendError) as err:
+            _sampler(backend).sample(queries[0], 2, seed=0)
+    msg = str(err.value)
+    assert len(srv.requests) == 1  # 401 is not retried
+    assert "HTTP 401" in msg and "\n" not in msg
+    assert key not in msg and "9f8e7d6c5b4a" not in msg and "<redacted>" in msg
+    assert "UDAV_TEST_KEY" in msg and "api_key_env" in msg and "OPENAI_API_KEY" in msg
+    assert "model name" not in msg
+
+
+def test_403_without_a_configured_key_says_to_set_one(queries):
+    with _StatusServer(403) as srv:
+        with pytest.raises(BackendError, match=r"HTTP 403.*none was sent.*openai\.api_key_env"):
+            _sampler(_backend(srv.url)).sample(queries[0], 2, seed=0)
+
+
+def test_501_says_the_server_lacks_chat_completions(queries):
+    with _StatusServer(501) as srv:
+        with pytest.raises(BackendError) as err:
+            _sampler(_backend(srv.url)).sample(queries[0], 2, seed=0)
+    msg = str(err.value)
+    assert len(srv.requests) == 1  # 501 is not retried
+    assert "HTTP 501" in msg and "does not implement POST /chat/completions" in msg
+    assert "vllm serve qwen-test" in msg
+
+
+@pytest.mark.parametrize(("status", "words"), [
+    (404, ["model name 'qwen-test'", "/v1"]),
+    (405, ["does not implement"]),
+    (400, ["limit-mm-per-prompt", "max_tokens", "max_pixels"]),
+    (413, ["max_pixels"]),
+    (422, ["max_tokens"]),
+])
+def test_each_refusal_status_has_its_own_fix(queries, status, words):
+    with _StatusServer(status) as srv:
+        with pytest.raises(BackendError) as err:
+            _sampler(_backend(srv.url)).sample(queries[0], 2, seed=0)
+    msg = str(err.value)
+    assert f"HTTP {status}" in msg and all(w in msg for w in words), msg
+    if status != 404:
+        assert "model name" not in msg
+
+
+def test_redact_removes_keys_bearer_tokens_and_url_credentials():
+    from vlm.backends.openai_backend import redact
+
+    text = ('{"auth": "Bearer abc.DEF-123", "api_key": "k3y", "echo": "my-custom-key%2F", '
+            '"other": "sk-proj-XYZ_987", "url": "http://bob:pw@host/v1"} my-custom-key/')
+    out = redact(text, ["my-custom-key/", None])
+    for secret in ("abc.DEF-123", "k3y", "my-custom-key", "sk-proj-XYZ_987", "bob:pw"):
+        assert secret not in out, out
+    assert out.count("<redacted>") == 6
+    assert redact("no secrets here: 404 model not found") == "no secrets here: 404 model not found"

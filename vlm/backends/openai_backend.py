@@ -6,7 +6,9 @@ top_p, top_k, seed, max_tokens, and optionally a ``response_format`` JSON schema
 ``max_concurrency`` in flight per URL (``asyncio.Semaphore``); 429, 5xx, timeouts and
 connection errors are retried with exponential backoff, moving to the next URL.
 The API key is read from the environment variable named in the config; it is sent
-only as the ``Authorization`` header and appears in no message, log or record.
+only as the ``Authorization`` header and appears in no message, log or record: every
+text quoted in an error (server replies, transport errors, URLs) goes through
+:func:`redact` first.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from __future__ import annotations
 import asyncio
 import base64
 import itertools
+import json
 import os
+import re
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,6 +32,32 @@ from scenes.errors import BackendError, ConfigError
 from vlm.backends import GenerationRequest, GenerationResult
 
 _RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+
+REDACTED = "<redacted>"
+_SECRET_PATTERNS = (
+    (re.compile(r"(?i)\b(bearer)(\s+)[^\s\"',;}]+"), rf"\1\2{REDACTED}"),  # Bearer <token>
+    (re.compile(r"\bsk-[A-Za-z0-9_\-]{3,}"), f"sk-{REDACTED}"),  # OpenAI-style keys
+    (re.compile(r"(?i)\b(api[_-]?key[\"']?\s*[:=]\s*[\"']?)[^\s\"',;}&]+"), rf"\1{REDACTED}"),
+    (re.compile(r"(://)[^/@\s]+@"), rf"\1{REDACTED}@"),  # user:password@ in URLs
+)
+
+
+def redact(text: object, secrets: Iterable[str | None] = ()) -> str:
+    """``str(text)`` with every secret removed: the configured key(s) in ``secrets`` (also
+    JSON- and URL-escaped), ``Bearer <token>``, ``sk-...`` keys, ``api_key=...`` and URL
+    credentials. Used for every server reply or error the backend quotes."""
+    from urllib.parse import quote
+
+    out = str(text)
+    for secret in secrets:
+        if not secret:
+            continue
+        for form in sorted({secret, json.dumps(secret)[1:-1], quote(secret, safe=""),
+                            quote(secret)}, key=len, reverse=True):
+            out = out.replace(form, REDACTED)
+    for pattern, repl in _SECRET_PATTERNS:
+        out = pattern.sub(repl, out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -164,7 +194,8 @@ class OpenAIBackend:
                     self.calls += 1
                     resp = await client.post(endpoint, json=body, headers=self._headers())
                 except (httpx.TimeoutException, httpx.TransportError) as err:
-                    errors.append(f"{url}: {type(err).__name__}")
+                    detail = f" {self._quote(err, 120)}" if str(err) else ""
+                    errors.append(f"{url}: {type(err).__name__}{detail}")
                     resp = None
                 latency = time.perf_counter() - t0
             if resp is not None:
@@ -176,14 +207,52 @@ class OpenAIBackend:
                 elif resp.status_code in _RETRY_STATUS:
                     errors.append(f"{url}: HTTP {resp.status_code}")
                 else:
-                    raise BackendError(f"{endpoint} refused the request: HTTP {resp.status_code} "
-                                       f"{resp.text[:300]!r}. Fix: check the model name "
-                                       f"{cfg.model!r} and the server's limits (images per prompt, "
-                                       "max_tokens).")
+                    raise self._error(f"{endpoint} refused the request: HTTP {resp.status_code} "
+                                      f"{self._quote(resp.text)}. Fix: "
+                                      f"{self._status_fix(resp.status_code, url)}.")
             if attempt < cfg.max_retries:
                 await asyncio.sleep(self._backoff(attempt, resp))
-        raise BackendError(f"no answer after {cfg.max_retries + 1} tries ({'; '.join(errors)}). "
-                           "Fix: start the vLLM server(s), check base_urls, or raise timeout_s.")
+        raise self._error(f"no answer after {cfg.max_retries + 1} tries ({'; '.join(errors)}). "
+                          "Fix: start the vLLM server(s), check openai.base_urls, or raise "
+                          "openai.timeout_s.")
+
+    def _redact(self, text: object) -> str:
+        return redact(text, (self._api_key,))
+
+    def _quote(self, text: object, limit: int = 300) -> str:
+        """Server text for an error message: redacted first, then cut to ``limit`` chars (so
+        no prefix of a secret survives the cut), as a one-line repr."""
+        return repr(self._redact(text)[:limit])
+
+    def _error(self, message: str) -> BackendError:
+        """The backend's only way to build a BackendError: the whole message is redacted."""
+        return BackendError(self._redact(message))
+
+    def _status_fix(self, status: int, url: str) -> str:
+        """What to do about a non-retried HTTP status (the ``Fix:`` of the error)."""
+        cfg = self.config
+        if status in (401, 403):
+            if cfg.api_key_env is None:
+                return ("the server wants an API key and none was sent: export the key it was "
+                        "started with (vllm serve --api-key, or its OPENAI_API_KEY) and set "
+                        "openai.api_key_env to that variable's name, e.g. OPENAI_API_KEY")
+            return (f"check the API key: ${cfg.api_key_env} (openai.api_key_env) must hold the "
+                    "key the server expects (vllm serve --api-key, or its OPENAI_API_KEY)")
+        if status == 404:
+            return (f"check the model name {cfg.model!r} (openai.model; the server's "
+                    "--served-model-name, listed by GET <base_url>/models) and that the base "
+                    f"URL {url!r} ends in the API path /v1")
+        if status in (405, 501):
+            return (f"the server at {url!r} does not implement POST /chat/completions; serve the "
+                    f"model with an OpenAI-compatible server, e.g. `vllm serve {cfg.model}`, and "
+                    "point openai.base_urls at its /v1")
+        if status in (400, 413, 422):
+            return ("the request exceeds the server's limits: images per prompt (up to 3; vllm "
+                    "serve --limit-mm-per-prompt '{\"image\": 3}'), sampler.max_tokens (vs. "
+                    "--max-model-len) or sampler.max_pixels (vs. --mm-processor-kwargs "
+                    "max_pixels); the quoted reply says which")
+        return (f"see the server's log; check openai.model {cfg.model!r} and "
+                "openai.base_urls")
 
     def _backoff(self, attempt: int, resp: Any) -> float:
         delay = min(self.config.backoff_s * (2 ** attempt), self.config.backoff_max_s)
