@@ -147,6 +147,92 @@ def physical_section(d: ReportData) -> Section:
         "the test frames. Traversability columns use the test frames' LabelMe masks."], [_table(phys)])
 
 
+def _frame_diagonal(fd: Any) -> float:
+    from scenes.validate import check_image_file
+
+    h, w = check_image_file(fd.sequence.frame(fd.frame_ids[0]).path)
+    return float(np.hypot(w, h))
+
+
+def calibration_section(d: ReportData) -> Section | None:
+    """Human PathGuide 1 vs the executed track in px and as % of the frame diagonal, per flight
+    and combined, with the sample world's parameters that produce them."""
+    from scenes.io import read_json
+
+    pq = d.pq_exec
+    human = pq[(pq["method"] == HUMAN) & pq["scored"].astype(bool)]
+    if "pathguide" in human.columns:
+        human = human[human["pathguide"] == 1]
+    if not len(human):
+        return None
+    flights = d.ctx.read("data").flights()
+    diag = {name: _frame_diagonal(fd) for name, fd in flights.items()}
+    rows = []
+    groups = [(str(n), g) for n, g in human.groupby("dataset")]
+    if len(groups) > 1:
+        groups.append(("Combined", human))
+    for name, g in groups:
+        dg = float(np.mean([diag[str(x)] for x in g["dataset"]]))
+        row: dict[str, Any] = {"Dataset": name, "n": len(g)}
+        for col, label in (("ade", "ADE"), ("chamfer", "Chamfer"), ("hausdorff", "Hausdorff")):
+            v = g[col].astype(float)
+            row[f"{label} (px)"] = f"{v.mean():.1f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.1f}"
+            row[f"{label} (% diag)"] = f"{100 * v.mean() / dg:.1f}"
+        rows.append(row)
+    params = []
+    for name, fd in flights.items():
+        scene = fd.root / "ground_truth" / "scene.json"
+        if scene.is_file():
+            c = read_json(scene).get("config", {})
+            styles = ", ".join(f"{a['name']} (w {a['weight']}, clicks {a['click_spacing_m']} m, tremor "
+                               f"{a['tremor_m']} m, corner cut {a['corner_cut']}, trail pref. "
+                               f"{a['trail_preference']}, slop {a['endpoint_slop_m']} m, other side "
+                               f"{a['other_side_prob']})" for a in c.get("annotators", []))
+            r = c.get("robot", {})
+            params.append(f"{name}: annotators {styles}; operator trail pref. "
+                          f"{c.get('operator', {}).get('trail_preference')}; UGV cruise {c.get('ugv_speed_mps')} m/s "
+                          f"(max {r.get('max_speed_mps')} m/s, {r.get('max_turn_rate_dps')} deg/s, look-ahead "
+                          f"{r.get('lookahead_m')} m, lag {r.get('lag_s')} s, slip {r.get('slip')}); trail "
+                          f"{c.get('trail_width_m')} m wide, bends {c.get('trail_meander_m')} m, "
+                          f"{c.get('trail_obstacles_per_100m')} rocks per 100 m, {c.get('crossers')} crossers; "
+                          f"horizon {c.get('lookahead_s')} s.")
+    return Section("Calibration: how far people's PathGuide 1 lies from the driven track", [
+        "The human PathGuide 1 against the executed track (the physical-path table's Human rows), "
+        "in pixels and as a percentage of the frame diagonal. In the paper the human PathGuide is "
+        "124 ± 64 px ADE, 42 ± 19 px Chamfer and 130 ± 33 px Hausdorff from the executed track.",
+        *params], [Table("Human PathGuide 1 vs executed track", pd.DataFrame(rows))])
+
+
+def track_truth_section(d: ReportData) -> Section | None:
+    """The recovered executed tracks (registration + localisation) against the true ones, for
+    the flights that carry ground truth (the synthetic sample world)."""
+    from scenes.records import read_references
+    from scenes.synthetic.truth import executed_track_errors, has_ground_truth, read_ground_truth
+
+    flights = d.ctx.read("data").flights()
+    refs = read_references(d.ctx.read("tracks").references)
+    rows = []
+    for name, fd in flights.items():
+        if not has_ground_truth(fd.root):
+            continue
+        truth = read_ground_truth(fd.root)
+        errs = [executed_track_errors(truth, r.frame_id, r.waypoints, r.extra.get("provenance", []))
+                for r in refs if r.flight == name]
+        if not errs:
+            continue
+        allv = np.concatenate(errs)
+        per = np.array([e.mean() for e in errs])
+        rows.append({"Dataset": name, "tracks": len(errs), "points": len(allv),
+                     "median (px)": round(float(np.median(allv)), 3), "P90 (px)": round(float(np.percentile(allv, 90)), 3),
+                     "max (px)": round(float(allv.max()), 3), "worst track mean (px)": round(float(per.max()), 3)})
+    if not rows:
+        return None
+    return Section("Recovered executed track against the true one", [
+        "Each point of a recovered executed track (chained registration plus localisation of the UGV) "
+        "against the UGV's true position in the same frame, mapped with the true homographies: the error "
+        "behind the physical-path table's reference."], [Table("Executed-track error", pd.DataFrame(rows))])
+
+
 def planner_section(d: ReportData) -> Section:
     from eval.tables import planner_table
 
@@ -315,7 +401,8 @@ def stage_report(ctx: StageContext) -> dict[str, Any]:
                    context_from_manifests([read_json(score.manifest("executed"))]),
                    context_from_manifests([read_json(score.manifest("pathguide"))]),
                    [c for c in ("feasible", "collision_frac", "min_clearance_px") if c in pq_pg.columns])
-    builders = (summary_section, vlm_section, physical_section, planner_section, traversability_section,
+    builders = (summary_section, vlm_section, physical_section, track_truth_section, calibration_section,
+                planner_section, traversability_section,
                 segmentation_section, registration_section, overlay_section, manifest_section)
     sections = [s for b in builders if (s := b(d)) is not None]
     md, html_path = write_report(ctx.layout.root, f"udav-toolkit report: {ctx.cfg.name}", sections)

@@ -2,8 +2,9 @@
 
 Each agent stands, or paces back and forth along a straight segment (people and
 animals; a sinusoid in time), or drives off slowly (the vehicle: the first quarter of
-a sinusoid, starting from rest). Its swept footprint is kept off the trail and away
-from the static objects, so obstacles never block the UGV's route. The UGV is not one of the nine classes: in the class
+a sinusoid, starting from rest). Its swept footprint is kept away from the static
+objects and, except for the ``crossers``, off the trail; a crosser paces across the
+trail where the UGV will pass, so the UGV meets it and must react. The UGV is not one of the nine classes: in the class
 masks it is background (it stands on the trail) and in LabelMe it is a ``ugv`` point.
 """
 
@@ -16,12 +17,15 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon
 
 from scenes.synthetic import textures as tx
+from scenes.synthetic.camera import Trail
 from scenes.synthetic.config import SyntheticConfig
 from scenes.synthetic.paint import ellipse, paint, rect, rounded_rect, transform
 from scenes.synthetic.world import CLASSES, SUN, Placer, _darken
 
 _CLOTHES = ((200, 40, 40), (40, 70, 170), (230, 200, 40), (240, 240, 235), (30, 30, 35),
             (60, 130, 60), (230, 120, 30), (150, 60, 160))
+#: Crossers come close to the UGV: no orange, the colour of its deck.
+_CROSSER_CLOTHES = tuple(c for c in _CLOTHES if c != (230, 120, 30))
 _CAR = ((225, 225, 228), (170, 25, 30), (30, 60, 130), (40, 40, 45), (120, 125, 130))
 
 
@@ -56,6 +60,11 @@ class Agent:
         """Facing the direction of motion (turning round at the ends of the segment)."""
         going = np.cos(2 * np.pi * t / self.period_s + self.phase) >= 0
         return self.heading if going or not self.moving else self.heading + np.pi
+
+    @property
+    def radius_px(self) -> float:
+        """Radius of a disc that holds the footprint (for the UGV's safety distance)."""
+        return 0.5 * max(self.length_px, self.width_px)
 
     def sweep(self) -> LineString:
         """The segment the agent's centre covers over all time."""
@@ -118,9 +127,40 @@ class Agent:
                 paint(canvas, None, origin, transform(part, x, y, self.heading_at(t)), tone)
 
 
+def place_crossers(cfg: SyntheticConfig, placer: Placer, trail: Trail, s_range: tuple[float, float],
+                   rng: np.random.Generator) -> list[Agent]:
+    """``cfg.crossers`` people or animals pacing across the trail between arc lengths ``s_range``."""
+    out: list[Agent] = []
+    for _ in range(cfg.crossers):
+        for _ in range(60):
+            s = rng.uniform(*s_range)
+            across = float(trail.tangent_angle(s)) + np.pi / 2 + rng.uniform(-0.4, 0.4)
+            person = rng.random() < 0.7
+            speed = cfg.px(rng.uniform(0.6, 1.1) if person else rng.uniform(0.3, 0.6))
+            amplitude = trail.half_width_px + cfg.px(rng.uniform(1.5, 3.0))
+            period = 2 * np.pi * amplitude / speed
+            if person:
+                L, W, height = cfg.px(0.32), cfg.px(0.58), cfg.px(rng.uniform(1.5, 1.9))
+                colour = _CROSSER_CLOTHES[int(rng.integers(len(_CROSSER_CLOTHES)))]
+            else:
+                L = cfg.px(rng.uniform(0.7, 1.4))
+                W, height = L * 0.38, 0.6 * L
+                colour = ((150, 110, 70), (235, 230, 220), (60, 45, 35), (185, 150, 95))[int(rng.integers(4))]
+            agent = Agent("person" if person else "animal", trail.at(s), across, float(amplitude),
+                          float(period), float(rng.uniform(0, 2 * np.pi)), float(L), float(W),
+                          (float(colour[0]), float(colour[1]), float(colour[2])), int(rng.integers(2**31)),
+                          float(height))
+            geom = agent.sweep().buffer(max(L, W) / 2 + 1.0)
+            if placer.free(geom, cfg.px(0.3), on_trail=True):
+                placer.take(geom)
+                out.append(agent)
+                break
+    return out
+
+
 def place_agents(cfg: SyntheticConfig, placer: Placer, duration_s: float,
                  rng: np.random.Generator) -> list[Agent]:
-    """People, animals and one vehicle whose whole swept path is free (see module doc)."""
+    """People, animals and one vehicle whose whole swept path is free and off the trail."""
     area_m2 = placer.coverage.area * cfg.gsd_m ** 2
     n_people = int(rng.poisson(0.025 * cfg.density * area_m2 / 10.0)) + 1
     n_animals = int(rng.poisson(0.015 * cfg.density * area_m2 / 10.0)) + 1

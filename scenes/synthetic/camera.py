@@ -1,4 +1,4 @@
-"""The trail, the UGV's motion along it and the UAV camera's homographies.
+"""The trail and the UAV camera's homographies.
 
 World coordinates are the pixels of the world mosaic (x right, y down, ``gsd_m``
 metres per pixel). ``H_world_from_frame[i]`` maps frame ``i`` pixels (x, y, 1) to
@@ -38,14 +38,21 @@ class Trail:
     def shifted(self, offset: NDArray[np.float64]) -> Trail:
         return Trail(self.xy + offset, self.s, self.half_width_px)
 
+    def project(self, xy: NDArray[np.float64], s_hint: float, window_px: float = 200.0) -> float:
+        """Arc length of the centreline point nearest ``xy`` within ``window_px`` of ``s_hint``."""
+        lo = int(np.searchsorted(self.s, s_hint - window_px))
+        hi = max(int(np.searchsorted(self.s, s_hint + window_px)), lo + 1)
+        seg = self.xy[lo:hi]
+        return float(self.s[lo + int(np.argmin(np.hypot(*(seg - xy).T)))])
+
 
 def make_trail(cfg: SyntheticConfig, length_px: float, rng: np.random.Generator) -> Trail:
     """A meandering centreline along +x, resampled every world pixel."""
     x = np.linspace(0.0, length_px, int(length_px) + 1)
     y = np.zeros_like(x)
-    amp_base = 0.18 * cfg.height
+    amp_base = cfg.px(cfg.trail_meander_m)
     for _ in range(3):
-        wavelength = rng.uniform(0.8, 2.2) * cfg.width
+        wavelength = cfg.px(rng.uniform(*cfg.trail_wavelength_m))
         amp = amp_base * rng.uniform(0.3, 1.0)
         y += amp * np.sin(2 * np.pi * x / wavelength + rng.uniform(0, 2 * np.pi))
         amp_base *= 0.5
@@ -57,81 +64,57 @@ def make_trail(cfg: SyntheticConfig, length_px: float, rng: np.random.Generator)
     return Trail(xy, dense, cfg.px(cfg.trail_width_m) / 2)
 
 
-@dataclass(frozen=True)
-class Motion:
-    """Timestamps, the UGV's arc length along the trail and its lateral offset per time."""
-
-    times_s: NDArray[np.float64]
-    s0_px: float
-    speed_px_s: float
-    lateral_amp_px: float
-    lateral_period_s: float
-    lateral_phase: float
-
-    def ugv_s(self, t: NDArray[np.float64] | float) -> NDArray[np.float64]:
-        return self.s0_px + self.speed_px_s * np.asarray(t, dtype=np.float64)
-
-    def ugv_pose(self, trail: Trail, t: NDArray[np.float64] | float
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """((..., 2) world xy, (...) heading radians) of the UGV's centre at time(s) ``t`` (s)."""
-        s = self.ugv_s(t)
-        ang = trail.tangent_angle(s)
-        off = self.lateral_amp_px * np.sin(2 * np.pi * np.asarray(t) / self.lateral_period_s
-                                           + self.lateral_phase)
-        normal = np.stack([-np.sin(ang), np.cos(ang)], -1)
-        return trail.at(s) + normal * np.asarray(off)[..., None], ang
-
-
 def frame_corners(width: int, height: int) -> NDArray[np.float64]:
     """(4, 2) pixel coordinates of the frame's corner pixel centres (TL, TR, BR, BL)."""
     return np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], np.float64)
 
 
-def camera_homographies(cfg: SyntheticConfig, trail: Trail, motion: Motion,
-                        rng: np.random.Generator) -> NDArray[np.float64]:
-    """(T, 3, 3) ``H_world_from_frame`` of a UAV flying ahead of the UGV along the trail.
+class CameraRig:
+    """The UAV camera flying ahead of the UGV along the trail.
 
-    Per frame: centre = trail point ``camera_lead * width`` ahead of the UGV plus a
-    smooth sideways drift; yaw = half the local trail direction plus a smooth wobble;
-    scale (world px per frame px) varies smoothly around 1; the four footprint
-    corners jitter smoothly by ``perspective * size`` (the perspective change).
+    Frame ``i``'s centre is the trail point ``camera_lead * width`` ahead of ``s_cam`` (the
+    arc length the camera operator tracks: a causal smoothing of the UGV's progress, so
+    the camera follows the robot that really drives), plus a smooth sideways drift; yaw
+    is half the local trail direction plus a smooth wobble; scale (world px per frame px)
+    varies smoothly around 1; the four footprint corners jitter smoothly by
+    ``perspective * size`` (the perspective change). The wobbles are drawn once, up front,
+    from ``rng``: the camera at frame ``i`` depends on nothing later than frame ``i``.
     """
-    t = motion.times_s
-    n = len(t)
-    w, h = cfg.width, cfg.height
-    lead = cfg.camera_lead * w
-    s_cam = motion.ugv_s(t) + lead
-    centre = trail.at(s_cam)
-    ang_trail = trail.tangent_angle(s_cam, ds=0.3 * w)
 
-    def wobble(amp: float, period_frames: tuple[float, float]) -> NDArray[np.float64]:
-        per = rng.uniform(*period_frames)
-        per2 = rng.uniform(*period_frames) * 0.6
-        ph, ph2 = rng.uniform(0, 2 * np.pi, 2)
-        i = np.arange(n)
-        return amp * (0.7 * np.sin(2 * np.pi * i / per + ph) + 0.3 * np.sin(2 * np.pi * i / per2 + ph2))
+    def __init__(self, cfg: SyntheticConfig, trail: Trail, n: int, rng: np.random.Generator) -> None:
+        self.cfg, self.trail = cfg, trail
+        w, h = cfg.width, cfg.height
 
-    yaw = 0.5 * ang_trail + np.deg2rad(wobble(cfg.yaw_jitter_deg, (30, 60)))
-    scale = 1.0 + wobble(cfg.scale_jitter, (25, 50))
-    side = wobble(0.04 * h, (20, 45))
-    normal = np.stack([-np.sin(ang_trail), np.cos(ang_trail)], -1)
-    centre = centre + normal * side[:, None]
-    corners = frame_corners(w, h)
-    local = corners - [(w - 1) / 2, (h - 1) / 2]
-    jitter = np.stack([np.stack([wobble(cfg.perspective * w, (15, 40)),
-                                 wobble(cfg.perspective * h, (15, 40))], -1) for _ in range(4)], 1)
-    out = np.empty((n, 3, 3), dtype=np.float64)
-    for i in range(n):
-        c, s = np.cos(yaw[i]), np.sin(yaw[i])
-        rot = np.array([[c, -s], [s, c]])
-        world = (local * scale[i]) @ rot.T + centre[i] + jitter[i]
+        def wobble(amp: float, period_frames: tuple[float, float]) -> NDArray[np.float64]:
+            per = rng.uniform(*period_frames)
+            per2 = rng.uniform(*period_frames) * 0.6
+            ph, ph2 = rng.uniform(0, 2 * np.pi, 2)
+            i = np.arange(n)
+            return amp * (0.7 * np.sin(2 * np.pi * i / per + ph) + 0.3 * np.sin(2 * np.pi * i / per2 + ph2))
+
+        self.yaw = np.deg2rad(wobble(cfg.yaw_jitter_deg, (30, 60)))
+        self.scale = 1.0 + wobble(cfg.scale_jitter, (25, 50))
+        self.side = wobble(0.04 * h, (20, 45))
+        self.jitter = np.stack([np.stack([wobble(cfg.perspective * w, (15, 40)),
+                                          wobble(cfg.perspective * h, (15, 40))], -1) for _ in range(4)], 1)
+        self.lead = cfg.camera_lead * w
+
+    def reach_px(self) -> float:
+        """How far from its centre (world px) a frame's footprint can reach."""
+        cfg = self.cfg
+        half = 0.5 * float(np.hypot(cfg.width, cfg.height))
+        return half * float(self.scale.max()) + float(np.abs(self.jitter).max()) + float(np.abs(self.side).max())
+
+    def H_world_from_frame(self, i: int, s_cam: float) -> NDArray[np.float64]:
+        """(3, 3) ``H_world_from_frame`` of frame ``i`` with the camera tracking arc length ``s_cam``."""
+        w, h = self.cfg.width, self.cfg.height
+        s = s_cam + self.lead
+        ang = float(self.trail.tangent_angle(s, ds=0.3 * w))
+        centre = self.trail.at(s) + np.array([-np.sin(ang), np.cos(ang)]) * self.side[i]
+        yaw = 0.5 * ang + self.yaw[i]
+        corners = frame_corners(w, h)
+        local = corners - [(w - 1) / 2, (h - 1) / 2]
+        c, sn = np.cos(yaw), np.sin(yaw)
+        world = (local * self.scale[i]) @ np.array([[c, -sn], [sn, c]]).T + centre + self.jitter[i]
         H = cv2.getPerspectiveTransform(corners.astype(np.float32), world.astype(np.float32))
-        out[i] = H / H[2, 2]
-    return out
-
-
-def translate(H: NDArray[np.float64], offset: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Left-multiply (..., 3, 3) homographies by a translation of ``offset`` (2,) world px."""
-    T = np.eye(3)
-    T[:2, 2] = offset
-    return T @ H
+        return np.asarray(H / H[2, 2], dtype=np.float64)

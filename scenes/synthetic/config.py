@@ -6,10 +6,12 @@ smaller frame with a coarser ``gsd_m`` shows the same scene at lower resolution.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from scenes.errors import ConfigError
+from scenes.synthetic.annotator import DEFAULT_STYLES, OPERATOR_STYLE, AnnotatorStyle
+from scenes.synthetic.drive import RobotConfig
 
 
 @dataclass(frozen=True)
@@ -41,8 +43,13 @@ class SyntheticConfig:
     blur_sigma: tuple[float, float] = (0.3, 0.8)
     """Range of the per-frame Gaussian blur sigma, pixels."""
     trail_width_m: float = 2.2
+    trail_meander_m: float = 5.5
+    """Amplitude of the trail's largest bend (its two smaller harmonics are 1/2 and 1/4 of it)."""
+    trail_wavelength_m: tuple[float, float] = (22.0, 50.0)
+    """Range of the wavelengths of the trail's three bends."""
     lookahead_s: float = 10.0
-    """PathGuide 1 ends where the UGV is this many seconds later."""
+    """The operator's horizon: PathGuide 1 aims at the trail point this many seconds of
+    cruising ahead of the UGV (pulled back into the image when it would leave it)."""
     annotate_every: int = 4
     """Every n-th frame gets PathGuides and LabelMe labels (a real dataset's planning frames)."""
     label_all_frames: bool = False
@@ -53,6 +60,20 @@ class SyntheticConfig:
     """Minimum distance a drawn alternative PathGuide keeps from any obstacle pixel."""
     density: float = 1.0
     """Multiplier on the number of trees, rocks, benches, people and animals."""
+    trail_obstacles_per_100m: float = 14.0
+    """Rocks lying on the trail or at its edge, per 100 m of trail (times ``density``)."""
+    crossers: int = 2
+    """People or animals whose pacing crosses the trail (the UGV must react to them)."""
+    annotators: tuple[AnnotatorStyle, ...] = DEFAULT_STYLES
+    """The labelling team: the five PathGuides of a planning frame are drawn by one of them
+    (chosen by weight), from that frame alone."""
+    operator: AnnotatorStyle = OPERATOR_STYLE
+    """The person commanding the UGV: every ``operator_every_s`` they draw, on the frame of that
+    moment, the route it is to drive next, independently of the labelling team."""
+    operator_every_s: float = 5.0
+    """The operator sends the UGV a new route this often (and whenever it has arrived)."""
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    """The UGV's controller and dynamics (it follows the latest PathGuide 1)."""
     image_format: Literal["jpg", "png"] = "jpg"
     jpeg_quality: int = 92
     name: str = ""
@@ -72,6 +93,14 @@ class SyntheticConfig:
             ("camera_lead", 0 <= self.camera_lead < 0.45, "in [0, 0.45)"),
             ("jpeg_quality", 1 <= self.jpeg_quality <= 100, "1..100"),
             ("density", self.density >= 0, ">= 0"),
+            ("crossers", self.crossers >= 0, ">= 0"),
+            ("operator_every_s", self.operator_every_s > 0, "> 0"),
+            ("trail_obstacles_per_100m", self.trail_obstacles_per_100m >= 0, ">= 0"),
+            ("trail_meander_m", self.trail_meander_m >= 0, ">= 0"),
+            ("trail_wavelength_m", 0 < self.trail_wavelength_m[0] <= self.trail_wavelength_m[1],
+             "(low, high) with 0 < low <= high"),
+            ("annotators", len(self.annotators) >= 1 and sum(a.weight for a in self.annotators) > 0,
+             "at least one style with a weight > 0"),
         ]
         for key, ok, expected in checks:
             if not ok:

@@ -4,15 +4,30 @@ Output (``out_dir``)::
 
     flight.json, frames.csv, frames/<id>.jpg, labels/<id>.json, pathguides.json, ugv.csv
 
-PathGuide 1 of a planning frame at time t re-traces the UGV's true route from t to
-t + ``lookahead_s`` (cut where it would leave the image); its entry carries
-``"horizon_s"``, the seconds it spans. ``ugv.csv`` lists the frames in which the UGV
-is inside the image (with the default camera lead: all of them).
+The world is simulated frame by frame, causally:
+
+* the UGV drives itself (:mod:`scenes.synthetic.drive`): every ``operator_every_s`` the
+  operator draws, on the frame of that moment, the route it is to drive next (an
+  :class:`~scenes.synthetic.annotator.AnnotatorStyle` of its own, towards the trail point
+  ``lookahead_s`` of cruising ahead), and a pure-pursuit controller with speed, turn-rate
+  and acceleration limits, actuation lag, slip, reactive avoidance of people and animals
+  and a safety layer follows it; its true pose is logged at every control step;
+* the camera tracks the UGV's progress along the trail (:class:`~scenes.synthetic.camera.
+  CameraRig`), so frame ``t`` depends on nothing after ``t``;
+* at every planning frame a member of the labelling team (``annotators``, by weight) draws
+  the five PathGuides from that frame alone: PathGuide 1 towards where they guess the UGV
+  heads (the trail point their guess of ``lookahead_s`` ahead), 2..5 towards alternative
+  free targets. Its entry carries ``"horizon_s"`` (the seconds of cruising it aims at) and
+  ``"annotator"``. Nothing is drawn from the future track, so the executed track differs
+  from PathGuide 1 for the physical reasons above.
+
+``ugv.csv`` lists the frames in which the UGV is inside the image.
     ground_truth/
       homographies.json  {"convention": ..., "frames": {id: {"H_frame_from_world": 3x3,
                           "H_world_from_frame": 3x3}}, "pairs": [{"ref": id_t, "cur": id_t+1,
                           "H_ref_from_cur": 3x3}, ...]}
       ugv_gt.csv         frame_id,timestamp_s,x_px,y_px,world_x,world_y,heading_deg,inside
+      drive.csv          t_s,world_x,world_y,heading_rad,speed_mps,turn_rate_rad_s per control step
       masks/<id>.png     true class ids per frame (uint8, ids of ClassMap(); 0 = background)
       world.png, world_mask.png   the world mosaic and its class mask
       scene.json         config, world size, gsd, object counts, annotated frames
@@ -34,8 +49,10 @@ from typing import Any
 import cv2
 import numpy as np
 import shapely
+import shapely.affinity
 from numpy.typing import NDArray
-from shapely.geometry import Polygon, box
+from shapely.geometry import LineString, Polygon, box
+from shapely.geometry.base import BaseGeometry
 from tqdm import tqdm
 
 from scenes.coords import apply_homography
@@ -46,17 +63,14 @@ from scenes.io import atomic_write_text, write_json
 from scenes.labelme import write_labelme
 from scenes.pathguides import PathGuide
 from scenes.synthetic import textures as tx
-from scenes.synthetic.agents import paint_ugv, place_agents
-from scenes.synthetic.camera import (
-    Motion,
-    camera_homographies,
-    frame_corners,
-    make_trail,
-    translate,
-)
+from scenes.synthetic.agents import paint_ugv, place_agents, place_crossers
+from scenes.synthetic.annotator import AnnotatorStyle, draw_clear_guide, draw_guide, pick_style
+from scenes.synthetic.camera import CameraRig, Trail, frame_corners, make_trail
 from scenes.synthetic.config import SyntheticConfig
-from scenes.synthetic.guides import alternative_guides, forward_guide
+from scenes.synthetic.drive import Controller, RobotState
+from scenes.synthetic.guides import alternative_guides, free_distance, sample_field
 from scenes.synthetic.world import CLASSES, build_static
+from scenes.trajectory import resample_polyline
 
 GT_DIR = "ground_truth"
 _MARGIN_PX = 48
@@ -99,7 +113,7 @@ def _project_polygon(poly_world: NDArray[np.float64], H_frame_from_world: NDArra
         g for g in getattr(clipped, "geoms", []) if g.geom_type == "Polygon"]
     out = []
     for part in parts:
-        if part.area < 2.0:
+        if part.area < 0.25:  # slivers at the frame border still carry their class
             continue
         xy = np.asarray(part.exterior.coords, dtype=np.float64)[:-1]
         if len(xy) >= 3:
@@ -135,43 +149,79 @@ def generate_flight(out_dir: str | Path, config: SyntheticConfig | None = None, 
     return out
 
 
+def _world_layout(cfg: SyntheticConfig, trail: Trail, rig: CameraRig, s_lo: float, s_hi: float
+                  ) -> tuple[NDArray[np.float64], tuple[int, int], BaseGeometry]:
+    """(offset, world shape, coverage): the corridor the camera can see while it tracks the
+    trail between arc lengths ``s_lo`` and ``s_hi``, laid out on the world mosaic."""
+    keep = (trail.s >= s_lo) & (trail.s <= s_hi + rig.lead)
+    corridor = LineString(trail.xy[keep][::4]).buffer(rig.reach_px())
+    x0, y0, x1, y1 = corridor.bounds
+    offset = _MARGIN_PX - np.floor(np.array([x0, y0]))
+    shape = (int(np.ceil(y1 - y0)) + 2 * _MARGIN_PX, int(np.ceil(x1 - x0)) + 2 * _MARGIN_PX)
+    return offset, shape, shapely.affinity.translate(corridor, float(offset[0]), float(offset[1]))
+
+
+def _target_on_trail(trail: Trail, H_fw: NDArray[np.float64], s_from: float, ahead_px: float,
+                     free: NDArray[np.float32], clearance_px: float, margin: float = 3.0
+                     ) -> tuple[NDArray[np.float64], float] | None:
+    """A goal on the trail: the point ``ahead_px`` beyond ``s_from`` (or beside it, when an
+    obstacle is there), pulled back along the trail until it lies inside the image and
+    ``clearance_px`` from obstacles (``free``: the frame's obstacle distance); (frame px, arc
+    length) or None when no point is."""
+    h, w = free.shape
+    reach = trail.half_width_px + 2 * clearance_px
+    sideways = [0.0] + [sgn * d for d in np.arange(4.0, reach, 4.0) for sgn in (1.0, -1.0)]
+    for s in np.arange(s_from + ahead_px, s_from + 0.1 * ahead_px, -4.0):
+        ang = float(trail.tangent_angle(s))
+        normal = np.array([-np.sin(ang), np.cos(ang)])
+        for off in sideways:  # a rock on the spot: the person clicks beside it
+            p = apply_homography(H_fw, (trail.at(s) + off * normal)[None])[0]
+            if margin <= p[0] <= w - 1 - margin and margin <= p[1] <= h - 1 - margin \
+                    and sample_field(free, p[None])[0] >= clearance_px:
+                return p, float(s)
+    return None
+
+
+def _styled(path: NDArray[np.float64], mask: NDArray[np.uint8], style: AnnotatorStyle,
+            rng: np.random.Generator, px_per_m: float, clearance_px: float) -> NDArray[np.float64]:
+    """An alternative PathGuide re-clicked by ``style``; the clean sketch when the person's
+    version would come closer than ``clearance_px`` to an obstacle."""
+    dist = free_distance(mask)
+    h, w = mask.shape
+    for _ in range(3):
+        drawn = draw_guide(mask, path[0], path[-1], style, rng, px_per_m=px_per_m, route=path)
+        dense = resample_polyline(drawn, max(64, int(np.hypot(*(path[-1] - path[0])))))
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(dense, axis=0).T))])
+        away = s > 3 * clearance_px
+        inside = np.all((dense[:, 0] >= 0) & (dense[:, 0] <= w - 1) & (dense[:, 1] >= 0) & (dense[:, 1] <= h - 1))
+        if inside and away.any() and sample_field(dist, dense[away]).min() >= clearance_px:
+            return drawn
+    return path
+
+
 def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
     rng = np.random.default_rng(cfg.seed)
     t_start = time.perf_counter()
     w, h = cfg.width, cfg.height
     n = cfg.n_frames
     times = np.arange(n) / cfg.fps
-    speed_px = cfg.px(cfg.ugv_speed_mps)
-    travel = speed_px * times[-1]
+    px_per_m = 1.0 / cfg.gsd_m
+    cruise_px = cfg.px(min(cfg.ugv_speed_mps, cfg.robot.max_speed_mps))
+    travel = 1.1 * cruise_px * times[-1]
     s0 = 0.75 * w
-    trail = make_trail(cfg, s0 + travel + (cfg.camera_lead + 1.2) * w + speed_px * cfg.lookahead_s,
-                       rng)
-    motion = Motion(times, s0, speed_px, 0.2 * trail.half_width_px, rng.uniform(15, 30),
-                    rng.uniform(0, 2 * np.pi))
-    H_wf = camera_homographies(cfg, trail, motion, rng)
-    corners = frame_corners(w, h)
-    world_corners = np.stack([apply_homography(H, corners) for H in H_wf])
-    lo = world_corners.reshape(-1, 2).min(axis=0)
-    hi = world_corners.reshape(-1, 2).max(axis=0)
-    offset = _MARGIN_PX - np.floor(lo)
+    trail = make_trail(cfg, s0 + travel + (cfg.camera_lead + 1.2) * w + cruise_px * cfg.lookahead_s, rng)
+    rig = CameraRig(cfg, trail, n, rng)
+    offset, shape, coverage = _world_layout(cfg, trail, rig, s0 - 0.25 * w, s0 + travel)
     trail = trail.shifted(offset)
-    H_wf = translate(H_wf, offset)
-    world_corners = world_corners + offset
-    world_w, world_h = (np.ceil(hi - lo) + 2 * _MARGIN_PX).astype(int)
-    shape = (int(world_h), int(world_w))
-    coverage = shapely.union_all([Polygon(c) for c in world_corners]).buffer(0)
+    rig.trail = trail
 
-    rgb_world, mask_world, objects, placer = build_static(cfg, shape, trail, coverage, rng)
+    rgb_world, mask_world, objects, placer = build_static(cfg, shape, trail, coverage, rng, start_s=s0)
     agents = place_agents(cfg, placer, float(times[-1]), rng)
+    agents += place_crossers(cfg, placer, trail, (s0 + 0.1 * travel, s0 + 0.9 * travel), rng)
     clouds = tx.smooth_noise((shape[0] + 2 * _MARGIN_PX, shape[1] + 2 * _MARGIN_PX + int(times[-1] * 8)),
                              max(w, h) * 0.6, rng)
     wind_px_s = 6.0
-
-    H_fw = np.stack([np.linalg.inv(H) for H in H_wf])
-    H_fw = H_fw / H_fw[:, 2:3, 2:3]
     frame_ids = [f"f{i:04d}" for i in range(n)]
-    ugv_world, ugv_heading = motion.ugv_pose(trail, times)
-    ugv_frame = np.stack([apply_homography(H_fw[i], ugv_world[i][None])[0] for i in range(n)])
     look_frames = int(round(cfg.lookahead_s * cfg.fps))
     annotated = [i for i in range(0, n, cfg.annotate_every) if i + look_frames <= n - 1]
     if not annotated:
@@ -189,19 +239,50 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
     blur = rng.uniform(*cfg.blur_sigma, size=n)
     noise_seeds = rng.integers(0, 2**31, size=n)
     guide_rng = np.random.default_rng(rng.integers(2**31))
+    robot_rng = np.random.default_rng(rng.integers(2**31))
+    operator_rng = np.random.default_rng(rng.integers(2**31))
+
+    lethal_dist = cv2.distanceTransform((mask_world == 0).astype(np.uint8), cv2.DIST_L2, 5)
+    radii = np.array([a.radius_px for a in agents], dtype=np.float64)
+
+    def agents_at(t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if not agents:
+            return np.zeros((0, 2)), radii
+        return np.stack([a.position(t) for a in agents]), radii
+
+    controller = Controller(cfg.robot, px_per_m, cfg.ugv_speed_mps, lethal_dist, agents_at, robot_rng)
+    robot = RobotState(trail.at(s0), float(trail.tangent_angle(s0)))
+    s_robot = s_track = s0
+    t_command = -np.inf
+    follow = 1.0 - float(np.exp(-1.0 / (cfg.fps * 1.5)))  # the camera operator's 1.5 s smoothing
+    dt = 1.0 / (cfg.fps * cfg.robot.steps_per_frame)
 
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / GT_DIR / "masks").mkdir(parents=True, exist_ok=True)
     frames: list[Frame] = []
     guides: list[PathGuide] = []
+    H_wf = np.empty((n, 3, 3))
+    H_fw = np.empty((n, 3, 3))
+    ugv_world = np.empty((n, 2))
+    ugv_heading = np.empty(n)
+    drive_log: list[list[float]] = []
     lat0, lon0 = 47.0, 8.0
     m_per_deg_lat = 111_320.0
     m_per_deg_lon = m_per_deg_lat * np.cos(np.deg2rad(lat0))
     clearance_px = cfg.guide_clearance_m / cfg.gsd_m
+    # the operator knows the UGV's size and keeps its route that far from obstacles
+    operator_clearance_px = max(clearance_px, cfg.px(cfg.robot.body_radius_m + 0.35))
     for i in tqdm(range(n), desc="synthetic frames", disable=not progress):
         t = float(times[i])
-        x0, y0 = np.floor(world_corners[i].min(axis=0)).astype(int) - 4
-        x1, y1 = np.ceil(world_corners[i].max(axis=0)).astype(int) + 5
+        s_robot = trail.project(robot.xy, s_robot)
+        s_track = s_robot if i == 0 else s_track + follow * (s_robot - s_track)
+        H_wf[i] = rig.H_world_from_frame(i, s_track)
+        H_fw[i] = np.linalg.inv(H_wf[i])
+        H_fw[i] /= H_fw[i, 2, 2]
+        ugv_world[i], ugv_heading[i] = robot.xy, robot.heading
+        corners_w = apply_homography(H_wf[i], frame_corners(w, h))
+        x0, y0 = np.floor(corners_w.min(axis=0)).astype(int) - 4
+        x1, y1 = np.ceil(corners_w.max(axis=0)).astype(int) + 5
         x0, y0 = max(x0, 0), max(y0, 0)
         x1, y1 = min(x1, shape[1]), min(y1, shape[0])
         canvas = rgb_world[y0:y1, x0:x1].copy()
@@ -211,7 +292,7 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
         shade = 1.0 - cfg.lighting * np.clip(clouds[y0 + _MARGIN_PX:y1 + _MARGIN_PX, x0 + cx:x1 + cx], 0, None)
         for agent in agents:
             agent.paint(canvas, cmask, origin, t)
-        paint_ugv(canvas, origin, ugv_world[i], float(ugv_heading[i]), cfg)
+        paint_ugv(canvas, origin, robot.xy, robot.heading, cfg)
         canvas *= shade[..., None]
         H_crop = H_fw[i] @ np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1]], np.float64)
         img = np.asarray(cv2.warpPerspective(canvas, H_crop, (w, h), flags=cv2.INTER_LINEAR,
@@ -239,6 +320,7 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
                             lon=round(lon0 + centre_w[0] * cfg.gsd_m / m_per_deg_lon, 8),
                             alt_m=round(cfg.altitude_m * scale, 3), heading_deg=round(heading, 3),
                             width=w, height=h))
+        ugv_px = apply_homography(H_fw[i], robot.xy[None])[0]
 
         if i in annotated or cfg.label_all_frames:
             shapes = []
@@ -248,26 +330,49 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
             for agent in agents:
                 for poly in _project_polygon(agent.outline(t), H_fw[i], frame_box):
                     shapes.append({"label": agent.label, "points": poly, "shape_type": "polygon"})
-            if frame_box.contains(shapely.Point(ugv_frame[i])):
-                shapes.append({"label": "ugv", "points": np.round(ugv_frame[i][None], 2),
+            if frame_box.contains(shapely.Point(ugv_px)):
+                shapes.append({"label": "ugv", "points": np.round(ugv_px[None], 2),
                                "shape_type": "point"})
             write_labelme(out / "labels" / f"{fid}.json", shapes, f"../frames/{fid}.{ext}", h, w)
 
+        # Everyone looks at this frame only: the UGV, the trail ahead, the obstacles now.
+        horizon = cruise_px * cfg.lookahead_s
+
+        def trail_in_frame(s_goal: float, s_from: float = s_robot,
+                           H: NDArray[np.float64] = H_fw[i]) -> NDArray[np.float64]:
+            keep = (trail.s >= s_from - 40) & (trail.s <= s_goal + 40)
+            return apply_homography(H, trail.xy[keep][::2])
+
+        free = free_distance(fmask) if (i in annotated or controller.idle
+                                        or t - t_command >= cfg.operator_every_s - 1e-9) else None
+        if free is not None and (controller.idle or t - t_command >= cfg.operator_every_s - 1e-9):
+            cmd = _target_on_trail(trail, H_fw[i], s_robot, horizon, free, operator_clearance_px)
+            if cmd is not None:  # the operator commands the UGV's next route
+                route = draw_clear_guide(fmask, ugv_px, cmd[0], cfg.operator, operator_rng, px_per_m=px_per_m,
+                                         trail_xy=trail_in_frame(cmd[1]), clearance_px=operator_clearance_px)
+                controller.set_route(apply_homography(H_wf[i], route))
+                t_command = t
         if i in annotated:
-            tf = np.linspace(t, t + cfg.lookahead_s, 4 * look_frames + 1)
-            fut_world, _ = motion.ugv_pose(trail, tf)
-            fut = apply_homography(H_fw[i], fut_world)
-            # an annotator draws inside the image: stop where the route would leave it
-            inside = (fut[:, 0] >= 2) & (fut[:, 0] <= w - 3) & (fut[:, 1] >= 2) & (fut[:, 1] <= h - 3)
-            last = len(fut) if inside.all() else max(int(np.argmin(inside)), 2)
-            fut = fut[:last]
-            start = ugv_frame[i]
-            g1 = forward_guide(fut, guide_rng)
-            guides.append(PathGuide.from_points(fid, 1, g1, {"horizon_s": round(tf[last - 1] - t, 6)}))
-            alts = alternative_guides(fmask, start, [fut[-1]], cfg.n_alternatives, guide_rng,
-                                      clearance_px=clearance_px)
-            for k, path in enumerate(alts, start=2):
-                guides.append(PathGuide.from_points(fid, k, path))
+            assert free is not None
+            style = pick_style(cfg.annotators, guide_rng)
+            guess = horizon * max(0.3, 1.0 + guide_rng.normal(0.0, style.distance_guess_sd))
+            goal = _target_on_trail(trail, H_fw[i], s_robot, guess, free, clearance_px)
+            if goal is not None:  # a member of the labelling team draws the five PathGuides
+                target, s_goal = goal
+                g1 = draw_clear_guide(fmask, ugv_px, target, style, guide_rng, px_per_m=px_per_m,
+                                trail_xy=trail_in_frame(s_goal), clearance_px=clearance_px)
+                guides.append(PathGuide.from_points(fid, 1, g1, {
+                    "horizon_s": round((s_goal - s_robot) / cruise_px, 6), "annotator": style.name}))
+                alts = alternative_guides(fmask, ugv_px, [target], cfg.n_alternatives, guide_rng,
+                                          clearance_px=clearance_px)
+                for k, path in enumerate(alts, start=2):
+                    drawn = _styled(path, fmask, style, guide_rng, px_per_m, clearance_px)
+                    guides.append(PathGuide.from_points(fid, k, drawn, {"annotator": style.name}))
+        for k in range(cfg.robot.steps_per_frame):
+            robot = controller.step(robot, t + k * dt, dt)
+            drive_log.append([t + (k + 1) * dt, float(robot.xy[0]), float(robot.xy[1]), robot.heading,
+                              robot.v / px_per_m, robot.omega])
+    ugv_frame = np.stack([apply_homography(H_fw[i], ugv_world[i][None])[0] for i in range(n)])
 
     write_flight(out, cfg.flight_name, frames, gsd_m=cfg.gsd_m,
                  camera={"width": w, "height": h, "model": "synthetic pinhole (homography)"},
@@ -297,6 +402,8 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
                     f"{float(ugv_world[i, 0])!r},{float(ugv_world[i, 1])!r},"
                     f"{float(np.rad2deg(ugv_heading[i])):.4f},{int(in_frame)}")
     atomic_write_text(out / GT_DIR / "ugv_gt.csv", "\n".join(rows) + "\n")
+    atomic_write_text(out / GT_DIR / "drive.csv", "t_s,world_x,world_y,heading_rad,speed_mps,turn_rate_rad_s\n"
+                      + "".join(",".join(f"{v:.6f}" for v in row) + "\n" for row in drive_log))
     _encode(out / GT_DIR / "world.png",
             cv2.cvtColor(np.clip(np.rint(rgb_world), 0, 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
     _png(out / GT_DIR / "world_mask.png", mask_world)
@@ -308,10 +415,11 @@ def _generate(out: Path, cfg: SyntheticConfig, progress: bool) -> None:
     write_json(out / GT_DIR / "scene.json", {
         "config": dataclasses.asdict(cfg),
         "classes": list(CLASSES.names),
-        "world_size_px": [int(world_w), int(world_h)],
+        "world_size_px": [int(shape[1]), int(shape[0])],
         "world_gsd_m": cfg.gsd_m,
         "object_counts": counts,
         "moving_agents": sum(1 for a in agents if a.moving),
+        "robot_blocked_steps": controller.blocked_steps,
         "annotated_frames": [frame_ids[i] for i in annotated],
         "ugv_size_m": [1.0, 0.7],
         "generation_s": round(time.perf_counter() - t_start, 3),

@@ -1,10 +1,10 @@
-"""PathGuides drawn the way a person would, from the true class mask of one frame.
+"""Alternative PathGuides (indices 2..5) sketched from the true class mask of one frame.
 
-Index 1 follows the route the UGV really drives next (its future positions,
-re-clicked every second or so with a small hand tremor). Indices 2..5 go to
-alternative targets in free terrain: a few hand-like control points on a bent
-line from start to target, a smooth spline through them, then pushed away from
-obstacles along the gradient of the free-space distance field and re-smoothed.
+They go to alternative targets in free terrain: a few hand-like control points on a
+bent line from start to target, a smooth spline through them, then pushed away from
+obstacles along the gradient of the free-space distance field and re-smoothed; the
+person of :mod:`scenes.synthetic.annotator` then clicks along the sketch. PathGuide 1
+(and the operator's command) is drawn by :mod:`scenes.synthetic.annotator` itself.
 This is deliberately *not* a grid search on a cost map, so an A* planner scored
 against these guides is compared with a human-like reference, not with itself.
 All coordinates are frame pixels (x right, y down).
@@ -43,23 +43,6 @@ def spline_through(ctrl: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(ctrl, axis=0).T))])
     cs = CubicSpline(u, ctrl, bc_type="natural")
     return cs(np.linspace(0.0, u[-1], n))
-
-
-def forward_guide(future_xy: NDArray[np.float64], rng: np.random.Generator, *,
-                  tremor_px: float = 0.8, clicks: int = 9, n_out: int = 16) -> NDArray[np.float64]:
-    """PathGuide 1: a person re-tracing the UGV's next route; (n_out, 2) frame px.
-
-    Args:
-        future_xy: (K, 2) the UGV's true positions from now to the target, frame px.
-    """
-    length = float(np.hypot(*np.diff(future_xy, axis=0).T).sum())
-    clicks = int(np.clip(length / 40.0, 4, clicks))  # a person clicks every ~40 px
-    idx = np.unique(np.linspace(0, len(future_xy) - 1, clicks).round().astype(int))
-    ctrl = future_xy[idx].copy()
-    ctrl[1:-1] += rng.normal(0.0, min(tremor_px, 0.01 * length), size=ctrl[1:-1].shape)
-    out = resample_polyline(spline_through(ctrl, 4 * n_out), n_out)
-    out[0], out[-1] = future_xy[0], future_xy[-1]
-    return out
 
 
 def _min_clearance(path: NDArray[np.float64], dist: NDArray[np.float32], clearance_px: float

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from scenes.coords import apply_homography
 from scenes.errors import DataFormatError, MissingFileError
 from scenes.io import read_json
 
@@ -84,3 +85,27 @@ def read_ground_truth(flight_root: str | Path) -> GroundTruth:
             ugv_world[fid] = np.array([float(row["world_x"]), float(row["world_y"])])
             stamps[fid] = float(row["timestamp_s"])
     return GroundTruth(tuple(order), hfw, pairs, ugv_xy, ugv_world, stamps, root)
+
+
+def has_ground_truth(flight_root: str | Path) -> bool:
+    """The flight folder holds a synthetic flight's ``ground_truth/`` (homographies and track)."""
+    root = Path(flight_root) / "ground_truth"
+    return (root / "homographies.json").is_file() and (root / "ugv_gt.csv").is_file()
+
+
+def executed_track_errors(truth: GroundTruth, frame_id: str, waypoints: NDArray[np.float64],
+                          provenance: list[dict[str, object]]) -> NDArray[np.float64]:
+    """(N,) px distances between a recovered executed track and the true one, point by point.
+
+    Point k of the recovered track (``waypoints[k]``, frame ``frame_id`` px) is the UGV in
+    frame ``provenance[k]["frame"]`` carried into ``frame_id``; the true point is the UGV's
+    true position in that frame mapped with the true homographies. The error therefore
+    holds registration and localisation together.
+    """
+    wp = np.asarray(waypoints, dtype=np.float64)
+    if len(provenance) != len(wp):
+        raise DataFormatError(f"{len(wp)} track points but {len(provenance)} provenance entries.",
+                              fix="regenerate the executed tracks with `udav tracks`")
+    true = np.stack([apply_homography(truth.H_between(frame_id, str(p["frame"])),
+                                      truth.ugv_xy[str(p["frame"])][None])[0] for p in provenance])
+    return np.asarray(np.hypot(*(wp - true).T), dtype=np.float64)

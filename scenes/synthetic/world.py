@@ -37,7 +37,7 @@ class SceneObject:
 
 
 class Placer:
-    """Rejection sampling of non-overlapping footprints inside the camera-covered area."""
+    """Rejection sampling of non-overlapping footprints inside the area the camera can see."""
 
     def __init__(self, coverage: BaseGeometry, trail: Trail, rng: np.random.Generator,
                  trail_margin_px: float) -> None:
@@ -49,8 +49,10 @@ class Placer:
         self.taken: list[BaseGeometry] = []
         shapely.prepare(self.trail_zone)
 
-    def free(self, geom: BaseGeometry, gap_px: float) -> bool:
-        if not self.coverage.contains(geom.centroid) or geom.intersects(self.trail_zone):
+    def free(self, geom: BaseGeometry, gap_px: float, *, on_trail: bool = False) -> bool:
+        """``geom`` lies in the covered area, off the trail (unless ``on_trail``) and
+        ``gap_px`` from everything placed before."""
+        if not self.coverage.contains(geom.centroid) or (not on_trail and geom.intersects(self.trail_zone)):
             return False
         grown = geom.buffer(gap_px)
         return not any(grown.intersects(g) for g in self.taken)
@@ -165,9 +167,10 @@ def _darken(factor: float):
 
 
 def build_static(cfg: SyntheticConfig, shape: tuple[int, int], trail: Trail, coverage: BaseGeometry,
-                 rng: np.random.Generator
+                 rng: np.random.Generator, start_s: float = 0.0
                  ) -> tuple[NDArray[np.float32], NDArray[np.uint8], list[SceneObject], Placer]:
-    """Paint the static world: returns (RGB float32 0-255, class mask, objects, placer)."""
+    """Paint the static world: returns (RGB float32 0-255, class mask, objects, placer).
+    ``start_s`` is the trail arc length where the UGV starts (kept clear of trail rocks)."""
     rgb = _ground(cfg, shape, trail, rng)
     mask = np.zeros(shape, np.uint8)
     objects: list[SceneObject] = []
@@ -265,6 +268,31 @@ def build_static(cfg: SyntheticConfig, shape: tuple[int, int], trail: Trail, cov
               _shade_texture(rock_tile, (grey, grey * 0.97, grey * 0.92), 0.22, rng, c, r, 0.5),
               class_id=CLASSES.id_of("rock"))
         objects.append(SceneObject("rock", poly))
+
+    # rocks on the trail or at its edge: the UGV and the people drawing routes must go round
+    def make_trail_rock():
+        s = rng.uniform(float(trail.s[0]), float(trail.s[-1]))
+        if abs(s - start_s) < cfg.px(4.0):  # the UGV starts on a clear stretch
+            s = start_s + np.copysign(cfg.px(4.0), s - start_s)
+        ang = float(trail.tangent_angle(s))
+        c = trail.at(s) + np.array([-np.sin(ang), np.cos(ang)]) * rng.uniform(-0.8, 0.8) * trail.half_width_px
+        r = cfg.px(rng.uniform(0.3, 0.7))
+        return Polygon(blob(c[0], c[1], r, rng, 0.4, 18)).buffer(0), (c, r)
+    trail_m = float(trail.s[-1]) * cfg.gsd_m
+    n_trail = int(rng.poisson(cfg.trail_obstacles_per_100m * cfg.density * trail_m / 100.0))
+    for _ in range(n_trail):
+        for _ in range(40):
+            geom, (c, r) = make_trail_rock()
+            if placer.free(geom, cfg.px(1.0), on_trail=True):
+                placer.take(geom)
+                poly = _poly_xy(geom)
+                paint(rgb, None, origin, poly + SUN * r * 0.5, _darken(0.55), opacity=0.85)
+                grey = rng.uniform(105, 150)
+                paint(rgb, mask, origin, poly,
+                      _shade_texture(rock_tile, (grey, grey * 0.97, grey * 0.92), 0.22, rng, c, r, 0.5),
+                      class_id=CLASSES.id_of("rock"))
+                objects.append(SceneObject("rock", poly))
+                break
 
     # benches: wooden planks with shadow
     def make_bench():

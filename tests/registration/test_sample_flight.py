@@ -74,6 +74,25 @@ def test_executed_track_over_30_frames(long_flight: Path, registered) -> None:
     assert {p["quality"] for p in prov} == {"ok"}
 
 
+def test_recovered_tracks_of_every_planning_frame_match_the_true_tracks(long_flight: Path, registered) -> None:
+    """The executed references `udav tracks` writes for PathGuide 1 of every planning frame,
+    point by point against the true track (scenes.synthetic.truth.executed_track_errors, the
+    report's "Recovered executed track" section): median <= 0.5 px, every point <= 3 px."""
+    from registration.stage import tracks_for
+    from scenes.records import read_references
+    from scenes.synthetic.truth import executed_track_errors
+
+    _, reg_dir = registered
+    out = reg_dir / "tracks.jsonl"
+    tracks_for(long_flight, reg_dir, long_flight, out, index=1)
+    refs = read_references(out)
+    gt = read_ground_truth(long_flight)
+    assert len(refs) >= 3
+    errs = np.concatenate([executed_track_errors(gt, r.frame_id, r.waypoints, r.extra["provenance"])
+                           for r in refs])
+    assert np.median(errs) <= 0.5 and errs.max() <= 3.0
+
+
 def test_template_tracker_follows_the_ugv(long_flight: Path, registered) -> None:
     reg, _ = registered
     gt = read_ground_truth(long_flight)

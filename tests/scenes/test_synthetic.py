@@ -84,20 +84,24 @@ def test_chained_homographies_find_the_ugv(sample_flight: Path, sample_flight_da
                                        H / H[2, 2], atol=1e-8)
 
 
-def test_pathguide_1_ends_where_the_ugv_goes(sample_flight: Path, sample_flight_data: FlightData) -> None:
+def test_pathguide_1_starts_at_the_ugv_and_aims_ahead_on_the_trail(sample_flight: Path,
+                                                                    sample_flight_data: FlightData) -> None:
+    """PathGuide 1 is drawn from the frame alone: it starts where the person clicks the UGV
+    (within 4 sigma of the largest endpoint slop), heads forward (its target is ahead of the
+    UGV's later positions' start) and states the horizon it aimed at; the alternatives start
+    exactly at the UGV (their sketch's start)."""
     gt = read_ground_truth(sample_flight)
+    slop_px = max(a.endpoint_slop_m for a in SAMPLE_CONFIG.annotators) / SAMPLE_CONFIG.gsd_m
     ids = list(gt.frame_ids)
-    look = int(round(SAMPLE_CONFIG.lookahead_s * SAMPLE_CONFIG.fps))
     for fid, guides in sample_flight_data.pathguides.items():
         g1 = guides[0]
-        assert g1.index == 1
-        assert g1.extra["horizon_s"] == pytest.approx(SAMPLE_CONFIG.lookahead_s)
-        i = ids.index(fid)
-        later = ids[i + look]
-        expected = apply_homography(gt.H_between(fid, later), gt.ugv_xy[later][None])[0]
-        np.testing.assert_allclose(g1.target_xy, expected, atol=1e-6)
-        np.testing.assert_allclose(g1.start_xy, gt.ugv_xy[fid], atol=1e-9)
-        for g in guides:
+        assert g1.index == 1 and g1.extra["annotator"] in {a.name for a in SAMPLE_CONFIG.annotators}
+        assert 0 < g1.extra["horizon_s"] <= 2.0 * SAMPLE_CONFIG.lookahead_s
+        assert np.hypot(*(g1.start_xy - gt.ugv_xy[fid])) <= 4 * slop_px + 1e-9
+        later = ids[min(ids.index(fid) + 4, len(ids) - 1)]
+        ahead = apply_homography(gt.H_between(fid, later), gt.ugv_xy[later][None])[0]
+        assert np.hypot(*(g1.target_xy - ahead)) < np.hypot(*(g1.target_xy - gt.ugv_xy[fid]))
+        for g in guides[1:]:
             np.testing.assert_allclose(g.start_xy, gt.ugv_xy[fid], atol=1e-9)
 
 
@@ -170,13 +174,16 @@ def test_pathguides_keep_clear_of_obstacles(sample_flight: Path, sample_flight_d
 
 
 def test_labelme_matches_true_masks(sample_flight: Path, sample_flight_data: FlightData) -> None:
-    """Rasterising the LabelMe polygons reproduces the true class masks (>= 98% of pixels)."""
+    """Rasterising the LabelMe polygons reproduces the true class masks (>= 98% of pixels), and
+    every class the true mask shows on 3 or more pixels is labelled (a 1-2 pixel sliver of an
+    object at the frame's corner is below what polygon rasterisation resolves)."""
     gt = read_ground_truth(sample_flight)
     for fid, path in sample_flight_data.labels.items():
         drawn = rasterize(path, CLASSES.names, mapping={"ugv": None})
         truth = gt.mask(fid)
         assert float((drawn == truth).mean()) >= 0.98
-        present = set(np.unique(truth).tolist()) - {0}
+        ids, counts = np.unique(truth, return_counts=True)
+        present = {int(c) for c, n in zip(ids, counts, strict=True) if c != 0 and n >= 3}
         assert present <= set(np.unique(drawn).tolist())
 
 
