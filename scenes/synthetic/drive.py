@@ -180,8 +180,8 @@ class Controller:
             return 0.0, 0.0
         lo = max(self._progress - 2, 0)
         hi = min(self._progress + int(4 * cfg.lookahead_m * k) + 4, len(self.route))
-        near = lo + int(np.argmin(np.hypot(*(self.route[lo:hi] - st.xy).T)))
-        self._progress = max(self._progress, near)
+        closest = lo + int(np.argmin(np.hypot(*(self.route[lo:hi] - st.xy).T)))
+        self._progress = max(self._progress, closest)
         d_goal = float(np.hypot(*(self.route[-1] - st.xy)))
         if d_goal <= cfg.goal_tolerance_m * k or self._s[self._progress] >= self._s[-1] - cfg.goal_tolerance_m * k:
             self.arrived = True
