@@ -435,7 +435,13 @@ def _uncertainty_figures(d: ReportData, sec: Section, stem: str, label: str, nom
         p, cap = plot_umax_distribution({stem: u}, tau, d.fig_dir / f"{stem}_umax.png")
         sec.images.append((cap, p))
     scored = pq[(pq["method"] == nominal) & pq["scored"].astype(bool)]
-    if len(scored) >= 5 and np.isfinite(scored["u_max"].astype(float)).sum() >= 5:
+    finite = np.isfinite(scored["u_max"].astype(float)) & np.isfinite(scored["ade"].astype(float))
+    per_flight = finite.groupby(scored["dataset"].astype(str)).sum()
+    if len(per_flight) and int(per_flight.min()) >= 5:
         p, cap = plot_dispersion_by_error_quintile(pq, d.fig_dir / f"{stem}_dispersion_quintiles.png",
                                                    method=nominal)
         sec.images.append((cap, p))
+    elif len(per_flight):
+        sec.paragraphs.append(f"{label}: no dispersion-by-error-quintile figure, as a flight has fewer than 5 "
+                              f"queries with a finite u_max (per flight: {dict(per_flight.astype(int))}); a "
+                              "query with fewer than 2 valid samples has u_max = inf.")

@@ -4,10 +4,10 @@ name: demo
 out_dir: runs/demo
 flights:                          # two flights of different terrain, like the paper's D1 and D2
   - name: D1                      # a meadow trail: a few rocks on it, two people crossing
-    synthetic: {seed: 0, options: {n_frames: 72, annotate_every: 2, lookahead_s: 14.0}}
+    synthetic: {seed: 5, options: {n_frames: 72, annotate_every: 2, lookahead_s: 14.0}}
     n_test_frames: 10             # 72 frames of 960x540, 22 annotated frames, 110 queries
   - name: D2                      # a narrower, winding, rocky trail with more traffic
-    synthetic: {seed: 1, options: {n_frames: 72, annotate_every: 2, lookahead_s: 14.0, density: 1.4, trail_width_m: 1.8,
+    synthetic: {seed: 6, options: {n_frames: 72, annotate_every: 2, lookahead_s: 14.0, density: 1.4, trail_width_m: 1.8,
                                    trail_meander_m: 7.0, trail_wavelength_m: [18.0, 36.0],
                                    trail_obstacles_per_100m: 20.0, crossers: 3, lighting: 0.18}}
     n_test_frames: 10
@@ -23,6 +23,9 @@ segmentation:
             weight_decay: 0.01, warmup_fraction: 0.05, schedule: poly,
             class_weights: inverse_frequency, class_weight_max: 8}
     infer: {mode: slide, window: 544, stride: 416, batch_size: 1}
+costs:                            # the paper's nine classes (lethal but background) with a clearance
+  clearance: {inscribed_radius: 0.0, inflation_radius: 1.2, cost_scaling_factor: 3.0,
+              inflation_cost: 20.0, units: m}   # margin: extra cost decaying over 1.2 m from obstacles
 planners:
   human: true
   astar: true

@@ -4,8 +4,9 @@ A person annotating a UAV frame sees the UGV, the trail and the obstacles of *th
 frame and clicks a route to a target; nothing here looks at the future track. The
 model, per :class:`AnnotatorStyle`:
 
-1. **endpoint slop**: the first click lands near the UGV and the last near the intended
-   target, each off by ``endpoint_slop_m`` (Gaussian);
+1. **endpoint slop**: the last click lands near the intended target, off by
+   ``endpoint_slop_m`` (Gaussian), the first near the UGV, off by ``START_SLOP`` of that
+   (the robot is in plain view); a click on an obstacle is clicked again;
 2. **preference for trails**: the intended route blends the straight line with the
    trail's centreline between the two ends (``trail_preference`` 0..1);
 3. **choice around obstacles**: where the route comes within ``clearance`` of an
@@ -30,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from scenes.errors import ConfigError
-from scenes.synthetic.guides import sample_field, spline_through
+from scenes.synthetic.guides import free_distance, sample_field, spline_through
 from scenes.trajectory import resample_polyline
 
 
@@ -70,10 +71,15 @@ DEFAULT_STYLES: tuple[AnnotatorStyle, ...] = (
                    trail_preference=0.1, endpoint_slop_m=0.7, other_side_prob=0.3, distance_guess_sd=0.3),
 )
 
-#: The operator who commands the UGV: half follows the trail, half heads straight for the goal.
-OPERATOR_STYLE = AnnotatorStyle("operator", 1.0, click_spacing_m=2.0, tremor_m=0.15, corner_cut=0.25,
-                                trail_preference=0.4, endpoint_slop_m=0.1, other_side_prob=0.1,
+#: The operator who commands the UGV: clicks a rough route every few metres, between the trail
+#: and the straight line to the goal.
+OPERATOR_STYLE = AnnotatorStyle("operator", 1.0, click_spacing_m=3.0, tremor_m=0.5, corner_cut=0.3,
+                                trail_preference=0.4, endpoint_slop_m=0.3, other_side_prob=0.2,
                                 distance_guess_sd=0.0)
+
+
+#: The first click (on the UGV, a visible object) lands this much closer than the last.
+START_SLOP = 0.5
 
 
 def pick_style(styles: tuple[AnnotatorStyle, ...], rng: np.random.Generator) -> AnnotatorStyle:
@@ -203,12 +209,21 @@ def draw_guide(mask: NDArray[np.uint8], start_xy: NDArray[np.float64], target_xy
     """
     h, w = mask.shape
 
-    def slop(p: NDArray[np.float64]) -> NDArray[np.float64]:
-        q = p + rng.normal(0.0, style.endpoint_slop_m * px_per_m, 2)
-        return np.array([np.clip(q[0], 0.0, w - 1.0), np.clip(q[1], 0.0, h - 1.0)])
+    room = free_distance(mask) if clearance_px > 0 else None
+
+    def slop(p: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
+        for _ in range(8):  # a click that lands on (or against) an obstacle is clicked again
+            q = p + rng.normal(0.0, scale * style.endpoint_slop_m * px_per_m, 2)
+            q = np.array([np.clip(q[0], 0.0, w - 1.0), np.clip(q[1], 0.0, h - 1.0)])
+            if mask[int(round(q[1])), int(round(q[0]))] == 0 and (
+                    room is None or sample_field(room, q[None])[0] >= min(clearance_px, sample_field(room, p[None])[0])):
+                return q
+        return np.asarray(p, dtype=np.float64)
 
     if route is None:
-        start, target = slop(np.asarray(start_xy, float)), slop(np.asarray(target_xy, float))
+        # the UGV is in plain view and clicked on; the target is a spot on the ground
+        start = slop(np.asarray(start_xy, float), START_SLOP)
+        target = slop(np.asarray(target_xy, float), 1.0)
         route = intended_route(start, target, trail_xy, style.trail_preference)
         if clearance_px > 0:
             route = around_obstacles(route, mask, clearance_px, style.other_side_prob, rng)
@@ -241,8 +256,6 @@ def on_background(path: NDArray[np.float64], mask: NDArray[np.uint8], skip_px: f
     if not np.all(mask[rc[:, 0], rc[:, 1]] == 0):
         return False
     if clearance_px > 0:
-        from scenes.synthetic.guides import free_distance
-
         return bool(sample_field(free_distance(mask), pts).min() >= clearance_px) if len(pts) else True
     return True
 
@@ -254,7 +267,7 @@ def draw_clear_guide(mask: NDArray[np.uint8], start_xy: NDArray[np.float64], tar
     of the frame or comes closer to one than 0.9 ``clearance_px`` (past the UGV itself) -- a
     person sees the stroke over the rock and draws it again; after that they click the route
     slowly (every 0.5 m, no tremor, no corner cutting)."""
-    skip = 3.0 + 2.0 * clearance_px  # the UGV may stand close to a rock it is passing
+    skip = 3.0 + clearance_px  # the UGV may stand close to a rock it is passing
     for _ in range(tries):
         guide = draw_guide(mask, start_xy, target_xy, style, rng, clearance_px=clearance_px,
                            **kwargs)  # type: ignore[arg-type]

@@ -8,8 +8,9 @@ The operator's latest PathGuide 1 (world px) is the route. Each control step (``
 2. **speed**: cruise speed, braking as ``sqrt(2 a d)`` to the route's end (with an
    optimistic deceleration, so the robot sometimes overshoots a little) and slowing in
    sharp turns; stopped within ``goal_tolerance_m`` of the end or once level with it;
-3. **reactive avoidance** of the moving agents: one ahead within ``avoid_radius_m``
-   slows the robot (to a stop at ``body_radius`` + its size) and steers it away;
+3. **reactive avoidance** of the moving agents: one ahead within ``avoid_radius_m`` and
+   in the robot's way slows it (to a stop at ``body_radius`` + its size) and steers it
+   away; one that stays in the way for 3 s is gone round like a rock;
 4. **actuation lag** (first order, ``lag_s``) and the limits ``max_speed_mps``,
    ``max_accel_mps2``, ``max_turn_rate_dps``;
 5. **slip**: the speed realised differs by a relative ``slip`` (Gaussian) and the
@@ -108,6 +109,9 @@ class Controller:
         self._s: NDArray[np.float64] = np.zeros(0)
         self._progress = 0
         self._streak = 0
+        self._wait_s = 0.0
+        self._side: float | None = None
+        self._agent_block: int | None = None
         self.arrived = False
         self.blocked_steps = 0
 
@@ -130,15 +134,18 @@ class Controller:
 
     def safe(self, xy: NDArray[np.float64], t: float, frm: NDArray[np.float64] | None = None) -> bool:
         """The robot's centre at ``xy`` keeps ``body_radius`` from lethal cells and agents; a
-        robot already closer than that (``frm``) may only move away, and never into a lethal cell."""
+        robot already closer than that (coming ``frm``) may move away or squeeze along (see
+        below), and never into a lethal cell."""
         h, w = self.dist.shape
         if not (0 <= xy[0] <= w - 1 and 0 <= xy[1] <= h - 1):
             return False
         body = self.cfg.body_radius_m * self.k
         d_new = float(sample_field(self.dist, xy[None])[0])
-        if d_new < body:
+        if d_new < body - 0.5:  # half a pixel of slack: sliding along an edge is not blocked
+            # closer than its radius, the robot may move away, or squeeze along a gap (losing at
+            # most 0.1 px a step, never nearer than half its radius); never into a lethal cell
             d_old = float(sample_field(self.dist, frm[None])[0]) if frm is not None else 0.0
-            if d_new < 1.0 or d_new <= d_old:
+            if d_new < 0.5 * body or d_new < d_old - 0.1:
                 return False
         centres, radii = self.agents(t)
         if len(centres):
@@ -152,18 +159,38 @@ class Controller:
                     return False
         return True
 
-    def _round_obstacle(self, st: RobotState, goal: NDArray[np.float64], w_max: float) -> tuple[float, float]:
-        """Blocked by a static obstacle: turn on the spot to the obstacle's tangent on the side of
-        the goal (leaning slightly away from it), then creep along it."""
-        gy, gx = self._grad(st.xy)
-        g = np.array([gx, gy])
-        g /= np.linalg.norm(g) + 1e-9
+    def _round(self, st: RobotState, obstacle: NDArray[np.float64] | None, goal: NDArray[np.float64],
+               w_max: float) -> tuple[float, float]:
+        """Blocked: turn on the spot to the obstacle's tangent on the side of the goal (leaning
+        slightly away from it), then creep along it. The obstacle is the static field's nearest
+        (``obstacle`` None) or an agent standing at ``obstacle``."""
+        if obstacle is None:
+            gy, gx = self._grad(st.xy)
+            g = np.array([gx, gy])
+        else:
+            g = st.xy - obstacle
+        g = g / (np.linalg.norm(g) + 1e-9)
         tangent = np.array([-g[1], g[0]])
-        to_goal = goal - st.xy
-        if tangent @ to_goal < 0:
-            tangent = -tangent
+        if self._side is None:  # chosen once per obstacle: no dithering with the goal straight behind it
+            self._side = 1.0 if tangent @ (goal - st.xy) >= 0 else -1.0
+        tangent = tangent * self._side
         want = tangent + 0.4 * g
         alpha = (math.atan2(want[1], want[0]) - st.heading + math.pi) % (2 * math.pi) - math.pi
+        if abs(alpha) > math.radians(10):
+            return 0.0, math.copysign(w_max, alpha)
+        return 0.4 * self.cruise, alpha / max(self.cfg.lag_s, 0.1)
+
+    def _escape(self, st: RobotState, goal: NDArray[np.float64], w_max: float) -> tuple[float, float]:
+        """Blocked by static obstacles: the way out is the direction whose probe 0.6 m away has the
+        most clearance (up to what the robot needs), ties going towards the goal -- round a rock,
+        or back out of a gap too narrow to pass. Turn to it on the spot, then creep."""
+        k, body = self.k, self.cfg.body_radius_m * self.k
+        ang = np.linspace(-math.pi, math.pi, 24, endpoint=False)
+        probes = st.xy + 0.6 * k * np.column_stack([np.cos(ang), np.sin(ang)])
+        room = np.minimum(sample_field(self.dist, probes), body + 0.5 * k)
+        to_goal = math.atan2(goal[1] - st.xy[1], goal[0] - st.xy[0])
+        best = float(ang[int(np.argmax(room + 2.0 * np.cos(ang - to_goal)))])
+        alpha = (best - st.heading + math.pi) % (2 * math.pi) - math.pi
         if abs(alpha) > math.radians(10):
             return 0.0, math.copysign(w_max, alpha)
         return 0.4 * self.cruise, alpha / max(self.cfg.lag_s, 0.1)
@@ -197,7 +224,9 @@ class Controller:
         body = cfg.body_radius_m * k
         near = float(sample_field(self.dist, st.xy[None])[0])
         if self._streak >= 2 and near < body + 0.3 * k:
-            return self._round_obstacle(st, goal, w_max)
+            return self._escape(st, goal, w_max)
+        if near >= body + 0.3 * k and self._wait_s <= 3.0:
+            self._side = None
         kappa = 2.0 * math.sin(alpha) / (cfg.lookahead_m * k)
         brake = math.sqrt(2.0 * cfg.brake_optimism * cfg.max_accel_mps2 * k * d_goal)
         v = min(self.cruise, brake) / (1.0 + 0.5 * abs(kappa) * cfg.lookahead_m * k)
@@ -211,22 +240,31 @@ class Controller:
                 closeness = 1.0 - (near - body) / (0.6 * k)
                 omega -= math.copysign(0.8 * w_max * min(max(closeness, 0.0), 1.0), side)
                 v *= 0.5 + 0.5 * min(max(1.0 - closeness, 0.0), 1.0)
+        self._agent_block = None
         centres, radii = self.agents(t)
         if len(centres):
             rel = centres - st.xy
             d = np.hypot(*rel.T)
             fwd = np.array([math.cos(st.heading), math.sin(st.heading)])
-            for i in np.flatnonzero((d < cfg.avoid_radius_m * k) & (rel @ fwd > 0)):
+            along = rel @ fwd
+            across = fwd[0] * rel[:, 1] - fwd[1] * rel[:, 0]  # > 0: agent to the right (y down)
+            for i in np.flatnonzero((d < cfg.avoid_radius_m * k) & (along > 0)):
                 stop = radii[i] + body + 0.3 * k
-                v *= float(np.clip((d[i] - stop) / (cfg.avoid_radius_m * k - stop), 0.0, 1.0))
-                side = fwd[0] * rel[i, 1] - fwd[1] * rel[i, 0]  # > 0: agent to the right (y down)
-                omega -= math.copysign(0.6 * w_max * (1.0 - d[i] / (cfg.avoid_radius_m * k)), side)
+                if abs(across[i]) > stop + 0.5 * k:
+                    continue  # it stands or walks beside the robot's way
+                if self._wait_s > 3.0:  # it does not move off: go round it like a rock
+                    return self._round(st, centres[i], goal, w_max)
+                if abs(across[i]) < stop:
+                    v *= float(np.clip((along[i] - stop) / (cfg.avoid_radius_m * k - stop), 0.0, 1.0))
+                    self._agent_block = i
+                omega -= math.copysign(0.6 * w_max * (1.0 - d[i] / (cfg.avoid_radius_m * k)), across[i])
         return v, float(np.clip(omega, -w_max, w_max))
 
     def step(self, st: RobotState, t: float, dt: float) -> RobotState:
         """Advance ``st`` by ``dt`` seconds at time ``t`` (module docstring)."""
         cfg, k = self.cfg, self.k
         v_cmd, w_cmd = self._commands(st, t)
+        self._wait_s = self._wait_s + dt if (self._agent_block is not None and v_cmd < 0.05 * k) else 0.0
         blend = min(1.0, dt / cfg.lag_s)
         v_des = st.v + (v_cmd - st.v) * blend
         a = cfg.max_accel_mps2 * k * dt

@@ -118,3 +118,15 @@ def test_html_report_renders_in_headless_chromium(tiny_run: Path, tmp_path: Path
     assert img.shape[:2] == (3000, 1200)
     # text and figures drawn: many distinct colours, not a blank page
     assert len(np.unique(img.reshape(-1, 3)[::97], axis=0)) > 50
+
+
+def test_full_demo_has_two_terrains_and_20_pathguide_1_test_queries() -> None:
+    """`make demo` (too slow for the suite) plans two flights of different terrain, like D1 and
+    D2, whose test frames carry at least 20 PathGuide-1 queries (one per test frame)."""
+    from pipeline.config import load_run_config
+
+    cfg = load_run_config(demo_config_path("demo"))
+    assert [f.name for f in cfg.flights] == ["D1", "D2"]
+    opts = [f.synthetic.options for f in cfg.flights if f.synthetic is not None]
+    assert len(opts) == 2 and opts[0] != opts[1]
+    assert sum(f.n_test_frames or 0 for f in cfg.flights) >= 20
