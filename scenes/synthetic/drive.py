@@ -256,7 +256,7 @@ class Controller:
                     return self._round(st, centres[i], goal, w_max)
                 if abs(across[i]) < stop:
                     v *= float(np.clip((along[i] - stop) / (cfg.avoid_radius_m * k - stop), 0.0, 1.0))
-                    self._agent_block = i
+                    self._agent_block = int(i)
                 omega -= math.copysign(0.6 * w_max * (1.0 - d[i] / (cfg.avoid_radius_m * k)), across[i])
         return v, float(np.clip(omega, -w_max, w_max))
 
