@@ -93,6 +93,14 @@ def _table(tbl: Any) -> Table:
                  bold=frozenset(tbl.bold))
 
 
+def _emit(d: ReportData, tbl: Any, stem: str) -> Table:
+    """Write a paper table into ``report/tables`` (CSV, Markdown, LaTeX, JSON), note it, and
+    return it as a report table."""
+    tbl.write(d.tables_dir, stem)
+    d.written["tables"].append(stem)
+    return _table(tbl)
+
+
 # ----------------------------------------------------------------------------- sections
 def summary_section(d: ReportData) -> Section:
     ctx = d.ctx
@@ -139,12 +147,11 @@ def physical_section(d: ReportData) -> Section:
     sources = {m: lab for m, lab in labels(methods).items() if m in keep}
     phys = physical_table(d.pq_exec, sources, d.ctx_exec, pathguide=1,
                           extra=[c for c in d.trav_cols if c in d.pq_exec.columns])
-    phys.write(d.tables_dir, "actual_ugv_comparison")
-    d.written["tables"].append("actual_ugv_comparison")
     return Section("Comparison with the physically executed UGV trajectory", [
         "Each path source against the track the UGV drove, recovered by chaining the frame-to-frame "
         "homographies of the register stage (paper Table actual_ugv_comparison); PathGuide 1 queries of "
-        "the test frames. Traversability columns use the test frames' LabelMe masks."], [_table(phys)])
+        "the test frames. Traversability columns use the test frames' LabelMe masks."],
+        [_emit(d, phys, "actual_ugv_comparison")])
 
 
 def _frame_diagonal(fd: Any) -> float:
@@ -240,12 +247,10 @@ def planner_section(d: ReportData) -> Section:
     lab = labels(methods)
     taus = {name: tau for fam in families(methods, MethodKind.UDAV) for tau, name in udav_sweep(methods, fam).items()}
     planner = planner_table(d.pq_pg, lab, d.ctx_pg, taus=taus, extra=d.trav_cols)
-    planner.write(d.tables_dir, "main_planner_comparison")
-    d.written["tables"].append("main_planner_comparison")
     sec = Section("Planner comparison against the PathGuides", [
         "All test queries (PathGuides 1-5) against the human PathGuide; UDAV rows at each threshold of "
         "the sweep (one pass: reconsidered once above the smallest τ, Eq. selective_replanning)."],
-        [_table(planner)])
+        [_emit(d, planner, "main_planner_comparison")])
     for fam in families(methods, MethodKind.UDAV):
         sweep = udav_sweep(methods, fam)
         nominal = medoids(methods, fam)
@@ -263,12 +268,10 @@ def traversability_section(d: ReportData) -> Section | None:
     if not d.trav_cols:
         return None
     trav = traversability_table(d.pq_pg, d.ctx_pg, methods=labels(set(d.pq_pg["method"].unique())))
-    trav.write(d.tables_dir, "traversability")
-    d.written["tables"].append("traversability")
     return Section("Traversability and safety", [
         "Collision share of path length over lethal classes, clearance to the nearest lethal pixel, "
         "and feasibility (no collision, clearance above the robot's inscribed radius), on the test "
-        "frames' LabelMe masks."], [_table(trav)])
+        "frames' LabelMe masks."], [_emit(d, trav, "traversability")])
 
 
 def segmentation_section(d: ReportData) -> Section | None:

@@ -260,7 +260,7 @@ def build_static(cfg: SyntheticConfig, shape: tuple[int, int], trail: Trail, cov
         c = placer.sample_point()
         r = cfg.px(rng.uniform(0.25, 0.9))
         return Polygon(blob(c[0], c[1], r, rng, 0.45, 18)).buffer(0), (c, r)
-    for geom, (c, r) in attempt(make_rock, count(1.0), 0.3):
+    def paint_rock(geom: BaseGeometry, c: NDArray[np.float64], r: float) -> None:
         poly = _poly_xy(geom)
         paint(rgb, None, origin, poly + SUN * r * 0.5, _darken(0.55), opacity=0.85)
         grey = rng.uniform(105, 150)
@@ -268,6 +268,9 @@ def build_static(cfg: SyntheticConfig, shape: tuple[int, int], trail: Trail, cov
               _shade_texture(rock_tile, (grey, grey * 0.97, grey * 0.92), 0.22, rng, c, r, 0.5),
               class_id=CLASSES.id_of("rock"))
         objects.append(SceneObject("rock", poly))
+
+    for geom, (c, r) in attempt(make_rock, count(1.0), 0.3):
+        paint_rock(geom, c, r)
 
     # rocks on the trail or at its edge: the UGV and the people drawing routes must go round
     def make_trail_rock():
@@ -285,13 +288,7 @@ def build_static(cfg: SyntheticConfig, shape: tuple[int, int], trail: Trail, cov
             geom, (c, r) = make_trail_rock()
             if placer.free(geom, cfg.px(1.0), on_trail=True):
                 placer.take(geom)
-                poly = _poly_xy(geom)
-                paint(rgb, None, origin, poly + SUN * r * 0.5, _darken(0.55), opacity=0.85)
-                grey = rng.uniform(105, 150)
-                paint(rgb, mask, origin, poly,
-                      _shade_texture(rock_tile, (grey, grey * 0.97, grey * 0.92), 0.22, rng, c, r, 0.5),
-                      class_id=CLASSES.id_of("rock"))
-                objects.append(SceneObject("rock", poly))
+                paint_rock(geom, c, r)
                 break
 
     # benches: wooden planks with shadow
