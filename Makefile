@@ -1,12 +1,14 @@
 # The README's two commands: `make demo` and `make test`.
 # GPU users can override the torch pins, e.g. `make demo TORCH_PIN="torch==2.5.1 torchvision==0.20.1"`.
+# `make test` runs pytest on two xdist workers (PYTEST_ARGS); `make test PYTEST_ARGS=` runs it serially.
 PYTHON ?= python3
 VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
 PIP := $(VENV)/bin/pip
 PY := $(VENV)/bin/python
 DEMO_OUT ?= runs/demo
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= -n 2 --dist worksteal
+PACKAGES := scenes planning ingest costmaps synthetic baselines registration vlm eval pipeline
 
 .PHONY: demo test venv install install-dev lint clean
 
@@ -36,8 +38,8 @@ test: $(VENV)/.installed-dev
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 lint: $(VENV)/.installed-dev
-	$(VENV)/bin/ruff check scenes costmaps baselines registration vlm eval pipeline tests benchmarks
-	$(VENV)/bin/mypy scenes costmaps baselines registration vlm eval pipeline
+	$(VENV)/bin/ruff check $(PACKAGES) tests benchmarks
+	$(VENV)/bin/mypy $(PACKAGES)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -1,1 +1,1 @@
-"""baselines package of udav-toolkit (see DESIGN.md)."""
+"""baselines package of udav-toolkit (see docs/ARCHITECTURE.md)."""

@@ -1,10 +1,10 @@
-"""Grid A* over many queries: a :class:`scenes.sampling.Planner` and resumable batch planning.
+"""Grid A* over many queries: a :class:`planning.protocol.Planner` and resumable batch planning.
 
 :class:`GridAStarPlanner` plans a query on its frame's cost map (from a
 :class:`CostmapSource`) and says, through ``fingerprint``, what its record depends on:
 the A* settings and the digest of the cost-map file. :func:`plan_queries` writes the
-records through the one predictions log (:class:`scenes.predlog.PredictionLog`), so a
-rerun keeps exactly the records whose fingerprint is current and redoes the rest.
+records through the one planning loop (:func:`planning.log.plan_into_log`), so a rerun
+keeps exactly the records whose fingerprint is current and redoes the rest.
 """
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 
 from baselines.astar import N_WAYPOINTS, AStarResult, PreparedGrid, plan, prepare
+from planning.log import PredictionLog, plan_into_log
 from scenes.coords import xy_to_rc
 from scenes.errors import DataFormatError, MissingFileError
 from scenes.frames import PlanningQuery
 from scenes.io import file_hash, stable_hash, to_jsonable
 from scenes.methods import GRID_ASTAR, Method
-from scenes.predlog import PredictionLog
 from scenes.records import PredictionRecord, Status
 
 COSTMAP_SUFFIXES = (".npy", ".tif", ".tiff")
@@ -125,13 +125,15 @@ def plan_query(grid: PreparedGrid, query: PlanningQuery, settings: PlanSettings)
 
 
 class GridAStarPlanner:
-    """Optimal grid A* as a :class:`scenes.sampling.Planner` (one record per query).
+    """Optimal grid A* as a :class:`planning.protocol.Planner` (one record per query).
 
     Args:
         costmaps: where each frame's cost map is.
         settings: A* settings.
         family: method family of the records (``astar``; see :mod:`scenes.methods`).
     """
+
+    batch_size: int | None = None  # plan_into_log batches the queries of a frame: its cost map is read once
 
     def __init__(self, costmaps: CostmapSource, settings: PlanSettings | None = None,
                  family: str = GRID_ASTAR) -> None:
@@ -144,6 +146,12 @@ class GridAStarPlanner:
 
     def fingerprint(self, query: PlanningQuery) -> str:
         return stable_hash(self._settings_hash, self.costmaps.digest(query.frame_id))
+
+    def expected(self, queries: Sequence[PlanningQuery]) -> dict[tuple[str, str], str]:
+        return {(q.query_id, self.method): self.fingerprint(q) for q in queries}
+
+    def plan_batch(self, queries: Sequence[PlanningQuery]) -> list[PredictionRecord]:
+        return [self.plan(q) for q in queries]
 
     def producer(self, query: PlanningQuery) -> dict[str, Any]:
         return {"hash": self.fingerprint(query), "planner": "astar",
@@ -176,7 +184,7 @@ def check_costmaps(planner: GridAStarPlanner, queries: Sequence[PlanningQuery],
     no negative cost) and, when the frames' sizes are known, has its frame's size (a 100x100
     map for a 480x270 frame would otherwise plan as "start_blocked"). Each map is read once
     more when planned; the second read comes from the page cache."""
-    from scenes.validate import check_costmap_shape
+    from costmaps.io import check_costmap_shape
 
     for fid in dict.fromkeys(q.frame_id for q in queries):
         grid = planner.costmaps.grid(fid)
@@ -196,34 +204,12 @@ def plan_queries(planner: GridAStarPlanner, queries: Iterable[PlanningQuery], ou
     Records are appended (and fsynced) once per frame. The cost maps are checked first
     (:func:`check_costmaps`), so a bad one stops the run before anything is written.
     """
-    from tqdm import tqdm
-
     qs = list(queries)
     check_costmaps(planner, qs, frame_sizes)
-    counts: dict[str, int] = {}
-    planned = skipped = 0
     with PredictionLog(out) as log:
-        order = [(q.query_id, planner.method) for q in qs]
-        stats = log.reconcile({(q.query_id, planner.method): planner.fingerprint(q) for q in qs},
-                              drop_unlisted=drop_unlisted)
-        batch: list[PredictionRecord] = []
-        frame: tuple[str, str] | None = None
-        for q in tqdm(qs, desc=planner.method, disable=not progress, unit="query"):
-            if (q.flight, q.frame_id) != frame:
-                log.append(batch)
-                batch, frame = [], (q.flight, q.frame_id)
-            old = log.get((q.query_id, planner.method))
-            if old is not None:
-                skipped += 1
-                rec = old
-            else:
-                rec = planner.plan(q)
-                batch.append(rec)
-                planned += 1
-            counts[str(rec.status)] = counts.get(str(rec.status), 0) + 1
-        log.append(batch)
-        log.compact(order)
-    return PlanSummary(planned, skipped, counts, stats.stale, stats.as_dict())
+        res = plan_into_log(planner, qs, log, drop_unlisted=drop_unlisted, progress=progress)
+    return PlanSummary(res.n_planned, res.n_skipped, res.status_counts.get(planner.method, {}),
+                       res.n_stale, res.stats.as_dict())
 
 
 def plan_flight(flight: Any, out: Any, settings: PlanSettings | None = None, *,
@@ -248,7 +234,7 @@ def plan_flight(flight: Any, out: Any, settings: PlanSettings | None = None, *,
                 raise DataFormatError(f"frames {sorted(unknown)} are not in flight {fd.name!r}.",
                                       path=fd.root, fix="give frame ids listed in frames.csv")
             queries = [q for q in queries if q.frame_id in wanted]
-    from scenes.validate import check_image_file
+    from scenes.images import check_image_file
 
     planner = GridAStarPlanner(CostmapSource(costmap_dir, costmap_file), settings, family)
     sizes = {q.frame_id: check_image_file(q.image_path) for q in {q.frame_id: q for q in queries}.values()

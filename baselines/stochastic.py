@@ -1,9 +1,9 @@
 """The classical stochastic sampler: K A* plans on cost maps sampled from segmentation.
 
-It implements :class:`scenes.sampling.TrajectorySampler` by duck typing, so the UDAV
+It implements :class:`planning.protocol.TrajectorySampler` by duck typing, so the UDAV
 controller in ``vlm/`` can run its consensus (medoid, Eq. trajectory distance) and
 uncertainty (Eq. normalized_uncertainty) over classical plans exactly as over VLM
-samples; ``vlm`` is never imported here (DESIGN.md import rule).
+samples; ``vlm`` is never imported here (docs/ARCHITECTURE.md, "Layers").
 
 Two ways to draw a cost map from per-pixel class probabilities p (C, H, W):
 
@@ -39,12 +39,12 @@ from numpy.typing import NDArray
 from baselines.astar import AStarResult, plan
 from costmaps.build import apply_clearance, base_cost_from_mask, expected_cost
 from costmaps.config import CostConfig
+from planning.protocol import SampleAttempt, SampleBatch, UncertainRegion
 from scenes.coords import xy_to_rc
 from scenes.errors import ConfigError, DataFormatError
 from scenes.frames import PlanningQuery
 from scenes.io import stable_hash, to_jsonable
 from scenes.methods import GRID_ASTAR, check_family
-from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 
 ProbSource = Callable[[PlanningQuery], NDArray[np.floating]] | Mapping[str, NDArray[np.floating]]
 
@@ -95,7 +95,7 @@ def draw_class_mask(probs: NDArray[np.floating], block_px: int,
 
 
 class StochasticAStarSampler:
-    """K A* plans on sampled cost maps; a :class:`scenes.sampling.TrajectorySampler`.
+    """K A* plans on sampled cost maps; a :class:`planning.protocol.TrajectorySampler`.
 
     Args:
         probs: frame id -> (C, H, W) class probabilities, or a callable query -> probabilities

@@ -1,6 +1,6 @@
 """Benchmark: the UGV localiser (``--ugv track``) vs plain OpenCV trackers, in one run.
 
-Sequences: :func:`registration.ugv_sim.render_sequence` over real nadir photos in
+Sequences: :func:`synthetic.ugv_sim.render_sequence` over real nadir photos in
 ``../shared/realdata`` (read in place, never copied): a camera moving over the photo
 (translation following the vehicle, rotation, zoom, slight tilt, shake), a code-drawn
 vehicle of about 10 px at the start that drives a curvy path with a stop, grows with
@@ -47,10 +47,10 @@ sys.path.insert(0, str(ROOT))
 from registration.chain import register_sequence  # noqa: E402
 from registration.config import SequenceConfig  # noqa: E402
 from registration.localise import TrackerConfig, track_template  # noqa: E402
-from registration.ugv_sim import SimConfig, SimSequence, render_sequence  # noqa: E402
 from registration.ugv_tracker import UgvSeed, UgvTrackerConfig, available_appearance, track_ugv  # noqa: E402
 from scenes.images import read_rgb  # noqa: E402
 from scenes.io import write_json  # noqa: E402
+from synthetic.ugv_sim import SimConfig, SimSequence, render_sequence  # noqa: E402
 
 REAL = ROOT.parent / "shared" / "realdata"
 OUT = ROOT / "benchmarks" / "results"

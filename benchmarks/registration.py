@@ -137,7 +137,7 @@ def synthetic_pairs(n_pairs: int, rng: np.random.Generator) -> dict[str, Any]:
 
 def sample_flight(n_frames: int) -> dict[str, Any]:
     from scenes.flight import read_flight
-    from scenes.synthetic import SyntheticConfig, generate_flight, read_ground_truth
+    from synthetic import SyntheticConfig, generate_flight, read_ground_truth
 
     with tempfile.TemporaryDirectory() as tmp:
         cfg = dataclasses.replace(SyntheticConfig(seed=3), n_frames=n_frames)

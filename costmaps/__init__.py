@@ -1,4 +1,4 @@
-"""costmaps package of udav-toolkit (see DESIGN.md): class maps / polygons -> cost maps."""
+"""costmaps package of udav-toolkit (see docs/ARCHITECTURE.md): class maps / polygons -> cost maps."""
 
 from costmaps.build import (
     CostMap,

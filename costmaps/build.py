@@ -291,7 +291,8 @@ def cost_from_labelme(json_path: str | Path, config: CostConfig | None = None, *
                       gsd_m: float | None = None, frame_id: str = "") -> CostMap:
     """A LabelMe annotation -> :class:`CostMap` (rasterised by :func:`scenes.labelme.rasterize`,
     which repairs self-intersecting polygons with shapely), with ``config.label_mapping``."""
-    from scenes.labelme import rasterize, read_labelme
+    from costmaps.rasterize import rasterize
+    from scenes.labelme import read_labelme
 
     config = config or CostConfig()
     doc = read_labelme(json_path)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 
 from costmaps.build import CostMap
 from scenes.errors import DataFormatError, MissingFileError
+from scenes.images import wxh
 from scenes.io import atomic_write_bytes, read_json, write_json
 
 LETHAL_NODATA = -1.0
@@ -242,3 +244,26 @@ def load_costmap(path: str | Path) -> CostMap:
         return load_geotiff(path)
     raise DataFormatError(f"cannot read cost maps from {suffix!r} files.", path=path,
                           fix="use .npy or .tif")
+
+
+def check_costmap_shape(path: str | Path, cost_shape: Sequence[int],
+                        frame_size: tuple[int, int]) -> None:
+    """Refuse a cost map whose (H, W) differs from its frame's (height, width).
+
+    Args:
+        path: the cost map file (named in the error).
+        cost_shape: the cost array's shape, (H, W) or (H, W, ...).
+        frame_size: (height, width) of the frame in pixels.
+    """
+    hw = (int(cost_shape[0]), int(cost_shape[1])) if len(cost_shape) >= 2 else None
+    frame_hw = (int(frame_size[0]), int(frame_size[1]))
+    if hw is None:
+        raise DataFormatError(f"cost map has shape {tuple(cost_shape)}, expected (H, W) = "
+                              f"{frame_hw}.", path=path,
+                              fix="rebuild the cost maps with `udav costmap` from this flight's "
+                                  "frames")
+    if hw != frame_hw:
+        raise DataFormatError(f"cost map is {wxh(hw)} (WxH) but its frame is {wxh(frame_hw)}.",
+                              path=path,
+                              fix="rebuild the cost maps with `udav costmap` from this flight's "
+                                  "frames")

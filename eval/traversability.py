@@ -350,8 +350,8 @@ def load_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (
     """Build the :class:`FrameField` of each frame: from its LabelMe labels in a flight
     folder when it has them, else from ``masks_dir`` (flagged ``mask_source``, e.g. the
     segmentation baseline's predictions). Returns (fields, notes)."""
+    from costmaps.rasterize import rasterize
     from scenes.flight import read_flight
-    from scenes.labelme import rasterize
 
     cfg = cost_config or CostConfig()
     flight_data = {}

@@ -13,9 +13,9 @@ import sys
 from collections.abc import Sequence
 
 import pipeline.commands as _commands
+from pipeline.guard import guard_outputs
 from scenes import __version__
 from scenes.errors import ToolkitError
-from scenes.guard import guard_outputs
 
 
 def os_error_line(err: OSError) -> str:

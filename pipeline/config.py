@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from pipeline.planners.registry import check_run_config, planners_from_mapping, planners_type
 from scenes.config import from_dict, load_mapping
 from scenes.errors import ConfigError
 
@@ -18,7 +19,7 @@ from scenes.errors import ConfigError
 class SyntheticFlight:
     """Generate the embedded synthetic sample flight instead of reading a folder.
 
-    ``tiny`` starts from the 24-frame test flight; ``options`` are `scenes.synthetic.
+    ``tiny`` starts from the 24-frame test flight; ``options`` are `synthetic.
     SyntheticConfig` keys (n_frames, width, height, gsd_m, annotate_every, ...)."""
 
     seed: int = 0
@@ -62,53 +63,6 @@ class SegmentationStage:
 
 
 @dataclass(frozen=True)
-class ClassicalUdav:
-    """UDAV over the stochastic A* sampler (K plans on cost maps drawn from the segmentation
-    probabilities). ``sampler`` is a `baselines.stochastic.StochasticConfig` mapping; ``tau``
-    is the threshold the report's tables and figures use, ``taus`` the sweep (one pass)."""
-
-    enabled: bool = True
-    k: int = 5
-    k_ref: int = 5
-    taus: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
-    tau: float = 0.05
-    sampler: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.tau not in self.taus:
-            raise ConfigError(f"tau {self.tau} is not among taus {list(self.taus)}.",
-                              key="planners.classical_udav.tau", fix="add it to taus")
-
-
-@dataclass(frozen=True)
-class VlmStage:
-    """VLM planner rows (Qwen2.5-VL). ``backend: none`` skips them; the report says how to add them.
-
-    ``config`` is a ``udav plan vlm`` config mapping (see ``vlm/configs/vllm.yaml``):
-    transformers / openai settings, sampler (pixel budget, convention, crop variant) and
-    udav (k, k_ref, taus, seed). ``modes`` picks deterministic (greedy), medoid and udav.
-    """
-
-    backend: Literal["none", "transformers", "openai"] = "none"
-    config: dict[str, Any] = field(default_factory=dict)
-    modes: tuple[str, ...] = ("deterministic", "udav")
-    models: tuple[str, ...] = ()
-    """Zero-shot sweep: model adapters or ``config.models`` entries, each planned in every mode
-    (empty: the config's one model)."""
-    tau: float | None = None
-    """The threshold the report uses (default: the middle of the config's udav.taus)."""
-
-
-@dataclass(frozen=True)
-class Planners:
-    human: bool = True
-    astar: bool = True
-    astar_connectivity: int = 8
-    classical_udav: ClassicalUdav = field(default_factory=ClassicalUdav)
-    vlm: VlmStage = field(default_factory=VlmStage)
-
-
-@dataclass(frozen=True)
 class Seeds:
     split: int = 0
     segmentation: int = 0
@@ -128,13 +82,16 @@ class RunConfig:
     costs: dict[str, Any] = field(default_factory=dict)
     registration: dict[str, Any] = field(default_factory=dict)
     segmentation: SegmentationStage = field(default_factory=SegmentationStage)
-    planners: Planners = field(default_factory=Planners)
+    planners: Any = field(default_factory=lambda: planners_from_mapping({}))
+    """One section per registered planner (:func:`pipeline.planners.registry.planners_type`)."""
     m: int = 16
     robot_radius_m: float | None = 0.3
     seeds: Seeds = field(default_factory=Seeds)
     report_queries: int = 3
 
     def __post_init__(self) -> None:
+        if not isinstance(self.planners, planners_type()):
+            object.__setattr__(self, "planners", planners_from_mapping(self.planners))
         if not self.flights:
             raise ConfigError("at least one flight is needed.", key="flights",
                               fix="add '- path: FLIGHT_DIR' or '- synthetic: {}'")
@@ -168,52 +125,24 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
     classes = cfg.classes
     if classes is not None and not classes.is_absolute():
         classes = base / classes
-    vlm = cfg.planners.vlm
-    for mode in vlm.modes:
-        if mode not in ("deterministic", "medoid", "udav"):
-            raise ConfigError(f"unknown mode {mode!r}.", key="planners.vlm.modes", path=path,
-                              fix="use deterministic, medoid, udav")
-    if vlm.backend != "none":
-        from vlm.plan import PlanVlmConfig
-
-        data = {**vlm.config, "backend": vlm.backend}
-        vcfg = from_dict(PlanVlmConfig, data, path=path, prefix="planners.vlm.config.")
-        if vlm.models:
-            from vlm.plan import sweep_configs
-
-            try:
-                sweep_configs(vcfg, list(vlm.models))
-            except ConfigError as err:
-                raise ConfigError(str(err), key="planners.vlm.models", path=path) from None
-        if vlm.backend == "openai" and not vcfg.openai.base_urls:
-            raise ConfigError("backend 'openai' needs base URLs.", key="planners.vlm.config.openai.base_urls",
-                              path=path, fix="e.g. base_urls: ['http://127.0.0.1:8000/v1']")
     resolved = replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
     validate_sections(resolved, path)
+    check_run_config(resolved, path)
     return resolved
 
 
 def validate_sections(cfg: RunConfig, path: Path | None) -> None:
-    """Build every nested config now (segmentation model and trainer, cost table, registration,
-    the classical sampler and UDAV settings), so a typo or a bad value is one line naming its full
+    """Build every nested config now (segmentation model and trainer, cost table, registration;
+    each planner checks its own section in :func:`check_run_config`), so a typo or a bad value is one line naming its full
     key and the file before any stage runs, not an error after minutes of registration."""
     from baselines.segmentation.config import config_from_mapping
-    from baselines.stochastic import StochasticConfig
     from costmaps.config import CostConfig
     from registration.config import SequenceConfig
-    from vlm.udav import UdavConfig
 
     if cfg.segmentation.enabled:
         config_from_mapping(dict(cfg.segmentation.config), path=path, prefix="segmentation.config.")
     from_dict(CostConfig, dict(cfg.costs), path=path, prefix="costs.")
     from_dict(SequenceConfig, dict(cfg.registration), path=path, prefix="registration.")
-    cu = cfg.planners.classical_udav
-    if cu.enabled:
-        from_dict(StochasticConfig, dict(cu.sampler), path=path, prefix="planners.classical_udav.sampler.")
-        try:
-            UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus))
-        except ConfigError as err:
-            raise err.within("planners.classical_udav.", path, ("k", "k_ref", "taus")) from None
 
 
 def _flight_json_name(root: Path) -> str:

@@ -14,6 +14,7 @@ the prediction files of the finished planning stages) live here too, so no modul
 from __future__ import annotations
 
 from collections.abc import Iterable
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,6 +25,18 @@ if TYPE_CHECKING:
     from scenes.frames import PlanningQuery
 
 MARKER = "_stage.json"
+
+
+class StageStatus(StrEnum):
+    """A stage's status: in its marker (``RUNNING``, ``DONE``, ``FAILED``) and in a run's
+    outcomes (also ``SKIPPED``, ``NOT_RUN`` after a failed input, ``PLANNED`` by ``--dry-run``)."""
+
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+    SKIPPED = "skipped"
+    NOT_RUN = "not-run"
+    PLANNED = "planned"
 
 
 class StageOutputs:
@@ -50,11 +63,11 @@ class StageOutputs:
     @property
     def done(self) -> bool:
         info = self.info()
-        return info is not None and info.get("status") == "done"
+        return info is not None and info.get("status") == StageStatus.DONE
 
     def summary(self) -> dict[str, Any]:
         info = self.info() or {}
-        return dict(info.get("summary") or {}) if info.get("status") == "done" else {}
+        return dict(info.get("summary") or {}) if info.get("status") == StageStatus.DONE else {}
 
 
 class DataOutputs(StageOutputs):
@@ -177,26 +190,6 @@ class PlanOutputs(StageOutputs):
         return gone
 
 
-class PlanAstarOutputs(PlanOutputs):
-    @property
-    def human(self) -> Path:
-        return self.file("human")
-
-    def astar(self, flight: str) -> Path:
-        return self.file(f"astar_{flight}")
-
-
-class PlanCudavOutputs(PlanOutputs):
-    def cudav(self, flight: str) -> Path:
-        return self.file(f"cudav_{flight}")
-
-
-class PlanVlmOutputs(PlanOutputs):
-    def vlm(self, mode: str, model: str | None = None) -> Path:
-        """One mode's predictions; a sweep model's own file when ``model`` is given."""
-        return self.file(f"vlm_{model}_{mode}" if model else f"vlm_{mode}")
-
-
 class ScoreOutputs(StageOutputs):
     """``score``: one score folder per reference kind (``pathguide``, ``executed``)."""
 
@@ -230,11 +223,17 @@ class ReportOutputs(StageOutputs):
         return self.dir.parent / "report.html"
 
 
-PLANNING_STAGES = ("plan_astar", "plan_cudav", "plan_vlm")
+def planning_stages() -> list[str]:
+    """``plan_<name>`` of every registered planner (:mod:`pipeline.planners`), in order."""
+    from pipeline.planners.registry import planning_stages as names
+
+    return names()
 
 
 class RunLayout:
-    """Every path of a run folder (see the module docstring)."""
+    """Every path of a run folder (see the module docstring). The planning stages are those of
+    the registered planners, each a :class:`PlanOutputs` reached as ``layout.plan_<name>`` or
+    ``layout.stage("plan_<name>")``."""
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
@@ -245,11 +244,15 @@ class RunLayout:
         self.tracks = TracksOutputs(r, "tracks")
         self.segment = SegmentOutputs(r, "segment")
         self.costmap = CostmapOutputs(r, "costmap")
-        self.plan_astar = PlanAstarOutputs(r, "plan_astar")
-        self.plan_cudav = PlanCudavOutputs(r, "plan_cudav")
-        self.plan_vlm = PlanVlmOutputs(r, "plan_vlm")
+        self.plans = {name: PlanOutputs(r, name) for name in planning_stages()}
         self.score = ScoreOutputs(r, "score")
         self.report = ReportOutputs(r, "report")
+
+    def __getattr__(self, name: str) -> PlanOutputs:
+        plans = self.__dict__.get("plans", {})
+        if name in plans:
+            return plans[name]  # type: ignore[no-any-return]
+        raise AttributeError(name)
 
     @property
     def manifest(self) -> Path:
@@ -260,13 +263,20 @@ class RunLayout:
         return self.root / "stages.json"
 
     def stage(self, name: str) -> StageOutputs:
-        out = getattr(self, name, None)
+        out = self.plans.get(name) if name in self.plans else getattr(self, name, None)
         if not isinstance(out, StageOutputs):
             raise KeyError(f"no stage {name!r} in the run layout")
         return out
 
     def stage_names(self) -> list[str]:
-        return [v.name for v in vars(self).values() if isinstance(v, StageOutputs)]
+        """Every stage folder name, in the run's order."""
+        out = []
+        for v in vars(self).values():
+            if isinstance(v, StageOutputs):
+                out.append(v.name)
+            elif isinstance(v, dict):
+                out += [p.name for p in v.values() if isinstance(p, StageOutputs)]
+        return out
 
     def owner(self, path: str | Path) -> str | None:
         """The stage whose outputs ``path`` is (None: the run's own files or outside the run)."""

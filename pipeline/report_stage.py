@@ -3,7 +3,8 @@
 Everything here is read from the run's own files through the stage context (score
 folders, prediction files, stage markers, the manifest); the queries shown as overlays
 are chosen by a rule (best, median and worst SegFormer + A* ADE against the executed
-track), not by hand. Method names and labels come from :mod:`scenes.methods`. The report
+track), not by hand. Method names come from :mod:`scenes.methods`, their labels from
+:mod:`eval.labels` with the registered planners' family labels. The report
 is one small function per section, each returning its :class:`pipeline.report.Section`.
 """
 
@@ -18,23 +19,22 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from eval.labels import file_stem, udav_label
+from eval.labels import labels as method_labels
+from pipeline.planners.registry import chosen_tau, family_labels, specs
 from pipeline.report import Section, Table, write_report
 from pipeline.stages import StageContext
 from scenes.methods import (
-    FAMILY_LABELS,
     GRID_ASTAR,
     Method,
     MethodKind,
     families,
-    labels,
     medoids,
+    ordered,
+    try_parse,
     udav_sweep,
 )
 
-VLLM_LINE = ("vllm serve Qwen/Qwen2.5-VL-7B-Instruct --limit-mm-per-prompt '{\"image\": 3}' "
-             "--mm-processor-kwargs '{\"max_pixels\": 602112}'")
-VLM_CONFIG_LINE = ("planners: {vlm: {backend: openai, config: {openai: {base_urls: "
-                   "[http://127.0.0.1:8000/v1]}}}}")
 HUMAN = str(Method.human())
 ASTAR = str(Method.plan(GRID_ASTAR))
 
@@ -60,22 +60,16 @@ class ReportData:
         return Path(self.ctx.out.figures)
 
 
-def chosen_tau(cfg: Any, family: str, taus: list[float]) -> float | None:
-    """The tau the report shows for ``family``: the configured one (classical: ``planners.
-    classical_udav.tau``; VLM: ``planners.vlm.tau``), else the middle of the sweep."""
-    if not taus:
-        return None
-    if family == GRID_ASTAR:
-        return float(cfg.planners.classical_udav.tau)
-    if cfg.planners.vlm.tau is not None and round(cfg.planners.vlm.tau, 2) in taus:
-        return float(round(cfg.planners.vlm.tau, 2))
-    return taus[len(taus) // 2]
+def labels(names: set[str] | list[str]) -> dict[str, str]:
+    """Row labels of ``names``, with the registered planners' family labels."""
+    return method_labels(names, family_labels())
 
 
 def headline_methods(cfg: Any, methods: set[str]) -> list[str]:
-    """The rows of the physical-path table: human, grid A*, and per stochastic family its
-    deterministic, medoid and UDAV-at-the-chosen-tau rows."""
-    keep = [m for m in (HUMAN, ASTAR) if m in methods]
+    """The rows of the physical-path table: human, every single planner (grid A* first), and
+    per stochastic family its deterministic, medoid and UDAV-at-the-chosen-tau rows."""
+    keep = [HUMAN] if HUMAN in methods else []
+    keep += [n for n in ordered(methods) if (m := try_parse(n)) is not None and m.kind is MethodKind.PLAN]
     for fam in families(methods, MethodKind.MEDOID) + [f for f in families(methods, MethodKind.DET)
                                                       if f not in families(methods, MethodKind.MEDOID)]:
         det = str(Method.det(fam))
@@ -109,34 +103,32 @@ def summary_section(d: ReportData) -> Section:
     flights_txt = "; ".join(f"{n}: {s['frames']} frames, {s['annotated']} annotated, "
                             f"{split.get(n, {}).get('test_frames', 0)} test frames, "
                             f"{split.get(n, {}).get('test_queries', 0)} test queries" for n, s in data.items())
-    rows = []
-    for name in ctx.layout.stage_names():
-        info = ctx.layout.stage(name).info()
-        if info is None or name == ctx.stage.name:
-            continue
-        rows.append({"stage": name, "status": info.get("status", "?"),
-                     "seconds": round(float(info.get("seconds", 0.0)), 1), "key": info.get("key", ""),
-                     "reason": info.get("reason", "")})
-    return Section("Run summary", [f"Run '{ctx.cfg.name}' in {ctx.layout.root}.", flights_txt,
+    rows = [{"stage": name, "status": info.get("status", "?"),
+             "seconds": round(float(info.get("seconds", 0.0)), 1), "key": info.get("key", ""),
+             "reason": info.get("reason", "")} for name, info in ctx.markers().items()]
+    return Section("Run summary", [f"Run '{ctx.cfg.name}' in {ctx.out.markdown.parent}.", flights_txt,
                                    "Each stage's key hashes the config keys it reads and the keys of the "
                                    "stages it reads, so every number below comes from this config."],
                    [Table("Stages of this run", pd.DataFrame(rows))])
 
 
-def vlm_section(d: ReportData) -> Section | None:
-    cfg = d.ctx.cfg
-    if cfg.planners.vlm.backend == "none":
-        return Section("Qwen2.5-VL rows", [
-            "The Qwen / UDAV rows need a VLM backend, and this run has none (planners.vlm.backend: none). "
-            "Serve the model on a GPU and add one line to the run config, then rerun: only the VLM, "
-            "score and report stages run again.",
-        ], code=f"{VLLM_LINE}\n# in the run config:\n{VLM_CONFIG_LINE}", kind="note")
-    info = d.ctx.layout.plan_vlm.info()
-    if info is not None and info.get("status") == "failed":
-        return Section("Qwen2.5-VL rows", [
-            f"The VLM stage failed: {info.get('reason')}. The other planners' results below are "
-            "complete; fix the backend and rerun to add the Qwen rows."], kind="fail")
-    return None
+def planner_notes_section(d: ReportData) -> list[Section]:
+    """A note for each planner switched off that says how to add its rows, and a failure box
+    for each soft planning stage that failed (the other planners' results are complete)."""
+    cfg, markers = d.ctx.cfg, d.ctx.markers()
+    out = []
+    for s in specs():
+        if not s.is_enabled(cfg):
+            note = s.note(s.settings_of(cfg)) if s.note is not None else None
+            if note is not None:
+                out.append(Section(note.title, list(note.paragraphs), code=note.code, kind="note"))
+            continue
+        info = markers.get(s.stage)
+        if info is not None and info.get("status") == "failed":
+            out.append(Section(f"{s.describe(cfg)} rows", [
+                f"The {s.stage} stage failed: {info.get('reason')}. The other planners' results below are "
+                "complete; fix it and rerun to add these rows."], kind="fail"))
+    return out
 
 
 def physical_section(d: ReportData) -> Section:
@@ -155,7 +147,7 @@ def physical_section(d: ReportData) -> Section:
 
 
 def _frame_diagonal(fd: Any) -> float:
-    from scenes.validate import check_image_file
+    from scenes.images import check_image_file
 
     h, w = check_image_file(fd.sequence.frame(fd.frame_ids[0]).path)
     return float(np.hypot(w, h))
@@ -214,7 +206,7 @@ def track_truth_section(d: ReportData) -> Section | None:
     """The recovered executed tracks (registration + localisation) against the true ones, for
     the flights that carry ground truth (the synthetic sample world)."""
     from scenes.records import read_references
-    from scenes.synthetic.truth import executed_track_errors, has_ground_truth, read_ground_truth
+    from synthetic.truth import executed_track_errors, has_ground_truth, read_ground_truth
 
     flights = d.ctx.read("data").flights()
     refs = read_references(d.ctx.read("tracks").references)
@@ -256,8 +248,8 @@ def planner_section(d: ReportData) -> Section:
         nominal = medoids(methods, fam)
         tau = chosen_tau(d.ctx.cfg, fam, list(sweep))
         if nominal and tau is not None:
-            stem = "classical" if fam == GRID_ASTAR else "vlm" if fam == "qwen" else fam
-            label = "Classical UDAV" if fam == GRID_ASTAR else f"{FAMILY_LABELS.get(fam, fam)} UDAV"
+            fams = family_labels()
+            stem, label = file_stem(fam, fams), udav_label(fam, fams)
             _uncertainty_figures(d, sec, stem, label, nominal[0], sweep[min(sweep)], sorted(sweep), tau)
     return sec
 
@@ -383,8 +375,8 @@ def manifest_section(d: ReportData) -> Section:
     manifest = d.ctx.run_manifest
     man = {k: manifest.get(k) for k in ("created_utc", "config_hash", "git_sha", "seeds", "model_ids",
                                         "versions", "platform")}
-    keys = {name: (info or {}).get("key") for name in d.ctx.layout.stage_names()
-            if (info := d.ctx.layout.stage(name).info()) is not None}
+    keys = {name: info.get("key") for name, info in d.ctx.markers().items()}
+    keys[d.ctx.stage.name] = (d.ctx.out.info() or {}).get("key")
     return Section("Manifest", ["Config, seeds, versions, git SHA, model ids and stage keys of this run; the "
                                 "resolved config is in manifest.json."],
                    code=json.dumps(man, indent=2) + "\n\n# stage keys\n" + json.dumps(keys, indent=2)
@@ -404,11 +396,12 @@ def stage_report(ctx: StageContext) -> dict[str, Any]:
                    context_from_manifests([read_json(score.manifest("executed"))]),
                    context_from_manifests([read_json(score.manifest("pathguide"))]),
                    [c for c in ("feasible", "collision_frac", "min_clearance_px") if c in pq_pg.columns])
-    builders = (summary_section, vlm_section, physical_section, track_truth_section, calibration_section,
-                planner_section, traversability_section,
-                segmentation_section, registration_section, overlay_section, manifest_section)
-    sections = [s for b in builders if (s := b(d)) is not None]
-    md, html_path = write_report(ctx.layout.root, f"udav-toolkit report: {ctx.cfg.name}", sections)
+    sections = [summary_section(d), *planner_notes_section(d)]
+    builders = (physical_section, track_truth_section, calibration_section, planner_section,
+                traversability_section, segmentation_section, registration_section, overlay_section,
+                manifest_section)
+    sections += [s for b in builders if (s := b(d)) is not None]
+    md, html_path = write_report(ctx.out.markdown.parent, f"udav-toolkit report: {ctx.cfg.name}", sections)
     return {"report_md": str(md), "report_html": str(html_path), "tables": d.written["tables"],
             "figures": sorted(p.name for p in d.fig_dir.glob("*.png"))}
 

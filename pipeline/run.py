@@ -2,7 +2,8 @@
 
 Stages (each writes ``RUN/<stage>/``; :mod:`pipeline.layout` names every path, and
 :mod:`pipeline.stages` the skip/redo rules). Each stage declares below, once, the config
-keys and the stages it reads; its key chains theirs.
+keys and the stages it reads; its key chains theirs. The planning stages come from the
+planner registry (:mod:`pipeline.planners`), one per enabled planner.
 
 1. ``data``        flights (generated when synthetic), ``flights.json``
 2. ``split``       block split, test queries, PathGuide references
@@ -10,11 +11,12 @@ keys and the stages it reads; its key chains theirs.
 4. ``tracks``      executed UGV tracks of the test queries' forward routes (kind "executed")
 5. ``segment``     SegFormer training on the non-test frames, prediction on the test frames
 6. ``costmap``     cost maps with clearance from the predicted class probabilities (or labels)
-7. ``plan_astar``  human PathGuides and SegFormer + A* (one record per query and method)
-8. ``plan_cudav``  classical UDAV: stochastic A* samples -> medoid -> uncertainty -> reconsideration
-9. ``plan_vlm``    Qwen2.5-VL deterministic / medoid / UDAV (only with a VLM backend)
-10. ``score``      every prediction against PathGuides and against executed tracks
-11. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
+7. ``plan_human`` the human PathGuides as records (one per query)
+8. ``plan_astar``  SegFormer + A* (one record per query)
+9. ``plan_cudav``  classical UDAV: stochastic A* samples -> medoid -> uncertainty -> reconsideration
+10. ``plan_vlm``   Qwen2.5-VL deterministic / medoid / UDAV (only with a VLM backend)
+11. ``score``      every prediction against PathGuides and against executed tracks
+12. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
 """
 
 from __future__ import annotations
@@ -24,39 +26,26 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from pipeline.config import RunConfig
+from pipeline.guard import check_output
 from pipeline.layout import RunLayout
+from pipeline.planners.registry import PlannerSpec, run_planner, specs, test_queries
+from pipeline.planners.registry import model_ids as planner_model_ids
 from pipeline.report_stage import stage_report
 from pipeline.stages import WHOLE, Stage, StageContext, StageOutcome, outcomes_json, run_stages
 from scenes.errors import ConfigError, DataFormatError
-from scenes.frames import PlanningQuery
-from scenes.guard import check_output
-from scenes.io import file_hash, stable_hash, to_jsonable, tree_signature, write_json
+from scenes.io import to_jsonable, tree_signature, write_json
 from scenes.locks import output_lock
 from scenes.manifest import build_manifest
-from scenes.methods import GRID_ASTAR, Method
-
-
-def _queries(ctx: StageContext) -> tuple[dict[str, Any], list[PlanningQuery]]:
-    flights = ctx.read("data").flights()
-    return flights, ctx.read("split").test_queries(flights)
-
-
-def _by_flight(queries: list[PlanningQuery]) -> dict[str, list[PlanningQuery]]:
-    out: dict[str, list[PlanningQuery]] = {}
-    for q in queries:
-        out.setdefault(q.flight, []).append(q)
-    return out
+from scenes.methods import Method
 
 
 # ----------------------------------------------------------------------------- data, split
 def stage_data(ctx: StageContext) -> dict[str, Any]:
+    from ingest.validate import validate_flight
     from scenes.config import from_dict
     from scenes.flight import read_flight
-    from scenes.synthetic import SyntheticConfig, generate_flight
-    from scenes.validate import validate_flight
+    from synthetic import SyntheticConfig, generate_flight
 
     flights: dict[str, str] = {}
     summary: dict[str, Any] = {}
@@ -147,7 +136,7 @@ def stage_tracks(ctx: StageContext) -> dict[str, Any]:
     from scenes.records import read_references, write_references
 
     data, reg = ctx.read("data"), ctx.read("register")
-    _, queries = _queries(ctx)
+    _, queries = test_queries(ctx)
     test_ids = {q.query_id for q in queries if q.index == 1}
     all_refs = []
     summary: dict[str, Any] = {}
@@ -190,7 +179,7 @@ def stage_segment(ctx: StageContext) -> dict[str, Any]:
     seg_cfg = _segmentation_config(ctx)
     result, test_metrics = train_segmentation(seg_cfg, resume=True)
     loaded = load_segmenter(result.run_dir, "best")
-    flights, queries = _queries(ctx)
+    flights, queries = test_queries(ctx)
     needed = sorted({(q.flight, q.frame_id) for q in queries})
     for name, fd in flights.items():
         items = [(fid, fd.sequence.frame(fid).load_rgb()) for fl, fid in needed if fl == name]
@@ -234,115 +223,6 @@ def stage_costmap(ctx: StageContext) -> dict[str, Any]:
     return summary
 
 
-# ----------------------------------------------------------------------------- planning
-def _human_record(q: PlanningQuery) -> Any:
-    from scenes.records import PredictionRecord
-
-    assert q.reference is not None
-    xy = np.asarray(q.reference.xy_px)
-    return PredictionRecord(q.query_id, str(Method.human()), "ok", None, xy,
-                            producer={"hash": stable_hash("pathguide", xy), "source": "pathguides.json"})
-
-
-def stage_plan_astar(ctx: StageContext) -> dict[str, Any]:
-    from baselines.astar_batch import PlanSettings, plan_flight
-    from scenes.predlog import PredictionLog
-
-    flights, queries = _queries(ctx)
-    out = ctx.out
-    summary: dict[str, Any] = {}
-    outputs = []
-    if ctx.cfg.planners.human:
-        recs = [_human_record(q) for q in queries if q.reference is not None]
-        with PredictionLog(out.human) as log:
-            stats = log.reconcile({(r.query_id, r.method): r.producer["hash"] for r in recs},
-                                  drop_unlisted=True)
-            log.append([r for r in recs if (r.query_id, r.method) not in log])
-            log.compact([(r.query_id, r.method) for r in recs])
-        outputs.append(out.human)
-        summary[str(Method.human())] = {"records": len(recs), "stale": stats.stale}
-    if ctx.cfg.planners.astar:
-        settings = PlanSettings(connectivity=ctx.cfg.planners.astar_connectivity)
-        counts: Counter[str] = Counter()
-        stale = 0
-        for name, qs in _by_flight(queries).items():
-            res = plan_flight(flights[name].root, out.astar(name), settings,
-                              costmap_dir=ctx.read("costmap").flight_dir(name), queries=qs,
-                              drop_unlisted=True)
-            counts.update(res.status_counts)
-            stale += res.stale
-            outputs.append(out.astar(name))
-        summary[str(Method.plan(GRID_ASTAR))] = {"status": dict(counts), "stale": stale}
-    summary["removed"] = out.prune(outputs)
-    summary["outputs"] = out.relative(outputs)
-    return summary
-
-
-def stage_plan_cudav(ctx: StageContext) -> dict[str, Any]:
-    from baselines.segmentation.infer import load_probabilities
-    from baselines.stochastic import StochasticAStarSampler, StochasticConfig
-    from scenes.config import from_dict
-    from vlm.runner import plan_queries
-    from vlm.udav import UdavConfig
-
-    cu = ctx.cfg.planners.classical_udav
-    flights, queries = _queries(ctx)
-    seg = ctx.read("segment")
-    ccfg = _cost_config(ctx.cfg.costs)
-    scfg = from_dict(StochasticConfig, dict(cu.sampler), prefix="planners.classical_udav.sampler.")
-    ucfg = UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=tuple(cu.taus), seed=ctx.cfg.seeds.sampling,
-                      n=scfg.n_waypoints)
-    summary: dict[str, Any] = {}
-    outputs = []
-    for name, qs in _by_flight(queries).items():
-        def probs_of(q: PlanningQuery, _f: str = name) -> np.ndarray:
-            p, _names = load_probabilities(seg.probs_file(_f, q.frame_id))
-            return p
-
-        def digest(q: PlanningQuery, _f: str = name) -> str:
-            path = seg.probs_file(_f, q.frame_id)
-            return file_hash(path) if path.is_file() else "missing"
-
-        sampler = StochasticAStarSampler(probs_of, ccfg, scfg, gsd_m=flights[name].gsd_m, digest=digest,
-                                         name=GRID_ASTAR)
-        res = plan_queries(sampler, qs, ctx.out.cudav(name), mode="udav", cfg=ucfg, progress=True,
-                           drop_unlisted=True)
-        outputs.append(ctx.out.cudav(name))
-        summary[name] = {"records": res.n_records, "skipped_queries": res.n_skipped, "stale": res.n_stale,
-                         "status": res.status_counts, "reconsidered": res.reconsidered}
-    summary["removed"] = ctx.out.prune(outputs)
-    summary["outputs"] = ctx.out.relative(outputs)
-    return summary
-
-
-def vlm_modes(modes: tuple[str, ...]) -> list[str]:
-    """The modes to run: ``udav`` writes the medoid records too, so ``medoid`` beside it is dropped."""
-    return [m for m in modes if not (m == "medoid" and "udav" in modes)]
-
-
-def stage_plan_vlm(ctx: StageContext) -> dict[str, Any]:
-    from scenes.config import from_dict
-    from vlm.plan import PlanVlmConfig, plan_vlm, sweep_configs
-
-    v = ctx.cfg.planners.vlm
-    vcfg = from_dict(PlanVlmConfig, {**v.config, "backend": v.backend}, prefix="planners.vlm.config.")
-    _, queries = _queries(ctx)
-    summary: dict[str, Any] = {}
-    outputs = []
-    # one model, or every model of the zero-shot sweep in its own files (its own method names)
-    runs = sweep_configs(vcfg, list(v.models)) if v.models else {None: vcfg}
-    for model, mcfg in runs.items():
-        for mode in vlm_modes(tuple(v.modes)):
-            path = ctx.out.vlm(mode, model)
-            res = plan_vlm(mcfg, queries, path, mode=mode, progress=True, drop_unlisted=True)  # type: ignore[arg-type]
-            outputs.append(path)
-            summary[mode if model is None else f"{model}/{mode}"] = {
-                "records": res.n_records, "stale": res.n_stale, "status": res.status_counts}
-    summary["removed"] = ctx.out.prune(outputs)
-    summary["outputs"] = ctx.out.relative(outputs)
-    return summary
-
-
 # ----------------------------------------------------------------------------- score
 def stage_score(ctx: StageContext) -> dict[str, Any]:
     from eval.outputs import write_score_dir
@@ -372,8 +252,17 @@ def stage_score(ctx: StageContext) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- assembly
+def planning_stage(spec: PlannerSpec, cfg: RunConfig) -> Stage:
+    """The stage ``plan_<name>`` of a registered planner (its declared keys, reads and inputs)."""
+    return Stage(spec.stage, lambda ctx: run_planner(spec, ctx), config=spec.config_keys(),
+                 reads=spec.reads_of(cfg), fresh_on_change=False, version=spec.version,
+                 external=None if spec.external is None else (lambda: spec.external(cfg)),  # type: ignore[misc]
+                 description=spec.describe(cfg), settings=f"planners.{spec.section}")
+
+
 def build_stages(cfg: RunConfig) -> list[Stage]:
-    """The stages of ``cfg``, each with its declared config keys and reads."""
+    """The stages of ``cfg``, each with its declared config keys and reads; one planning stage
+    per enabled planner of the registry (:mod:`pipeline.planners`)."""
     predicted = uses_predicted_classes(cfg)
     stages = [
         Stage("data", stage_data, config=("flights",), external=lambda: flight_signatures(cfg),
@@ -397,33 +286,16 @@ def build_stages(cfg: RunConfig) -> list[Stage]:
         stages.append(Stage("costmap", stage_costmap,
                             config=("costs", "segmentation.enabled", "segmentation.source"),
                             reads=("data",), description="cost maps from the LabelMe annotations"))
-    stages.append(Stage("plan_astar", stage_plan_astar,
-                        config=("planners.human", "planners.astar", "planners.astar_connectivity"),
-                        reads=("data", "split", "costmap"), fresh_on_change=False,
-                        description="human PathGuides and SegFormer + A*"))
-    soft: list[str] = []
-    if cfg.planners.classical_udav.enabled:
-        if not predicted:
-            raise ConfigError("classical UDAV samples cost maps from segmentation probabilities.",
-                              key="planners.classical_udav.enabled",
-                              fix="enable segmentation (source: predicted) or set enabled: false")
-        stages.append(Stage("plan_cudav", stage_plan_cudav,
-                            config=("planners.classical_udav", "seeds.sampling", "costs"),
-                            reads=("data", "split", "segment"), fresh_on_change=False,
-                            description="classical UDAV (stochastic A*)"))
-        soft.append("plan_cudav")
-    if cfg.planners.vlm.backend != "none":
-        sect = cfg.planners.vlm.config.get(cfg.planners.vlm.backend) or {}
-        stages.append(Stage("plan_vlm", stage_plan_vlm, config=("planners.vlm",), reads=("data", "split"),
-                            external=lambda: local_inputs(sect.get("model"), sect.get("adapter")),
-                            fresh_on_change=False, description=f"Qwen2.5-VL via {cfg.planners.vlm.backend}"))
-        soft.append("plan_vlm")
+    planners = [s for s in specs() if s.is_enabled(cfg)]
+    stages += [planning_stage(s, cfg) for s in planners]
+    hard = tuple(s.stage for s in planners if s.required)
+    soft = tuple(s.stage for s in planners if not s.required)
     stages.append(Stage("score", stage_score, config=(WHOLE,),
-                        reads=("data", "split", "tracks", "plan_astar"), soft_reads=tuple(soft),
+                        reads=("data", "split", "tracks", *hard), soft_reads=soft,
                         description="score against PathGuides and executed tracks"))
-    report_soft = ("register", *(("segment",) if predicted else ()), *soft)
+    report_soft = ("register", *(("segment",) if predicted else ()), "costmap", *soft)
     stages.append(Stage("report", stage_report, config=(WHOLE,),
-                        reads=("data", "split", "tracks", "plan_astar", "score"), soft_reads=report_soft,
+                        reads=("data", "split", "tracks", *hard, "score"), soft_reads=report_soft,
                         description="tables, figures, report"))
     return stages
 
@@ -452,8 +324,8 @@ def validate_inputs(cfg: RunConfig, *, log: Any = print) -> None:
     of one size matching flight.json, PathGuides and LabelMe shapes inside the image, every
     label a class of the cost table. The run config itself was checked when it was loaded.
     Synthetic flights are checked by the data stage that writes them."""
+    from ingest.validate import validate_flight
     from scenes.flight import read_flight
-    from scenes.validate import validate_flight
 
     costs = _cost_config(cfg.costs)
     for fl in cfg.flights:
@@ -471,10 +343,4 @@ def model_ids(cfg: RunConfig) -> dict[str, str]:
     seg = cfg.segmentation.config.get("model", {}) if cfg.segmentation.enabled else {}
     ids = {"segmentation": f"{seg.get('family', 'segformer')}-{seg.get('variant', 'b0')}"
                            f"{'@' + str(seg['pretrained']) if seg.get('pretrained') else ' (random init)'}"}
-    v = cfg.planners.vlm
-    if v.backend != "none":
-        sect = v.config.get(v.backend, {})
-        ids["vlm"] = str(sect.get("model") or sect.get("model_path") or "Qwen/Qwen2.5-VL-7B-Instruct")
-        if v.models:
-            ids["vlm_sweep"] = ",".join(v.models)
-    return ids
+    return {**ids, **planner_model_ids(cfg)}

@@ -14,7 +14,7 @@ stages it reads, so a change anywhere upstream changes the key of every stage be
 A rerun skips a stage whose finished key equals its new key ("up to date"). A stage
 whose key changed starts from an empty folder (``fresh_on_change``), except the
 planning stages, whose prediction records carry their own provenance and are kept or
-redone one by one (:class:`scenes.predlog.PredictionLog`). A killed stage leaves a
+redone one by one (:class:`planning.log.PredictionLog`). A killed stage leaves a
 ``running`` marker with its key: rerun with the same key it resumes its own work.
 
 Soft reads are outputs used when they exist (scoring without the VLM rows when the VLM
@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.layout import MARKER, PLANNING_STAGES, RunLayout, StageOutputs
+from pipeline.layout import MARKER, RunLayout, StageOutputs, StageStatus, planning_stages
 from scenes.errors import ConfigError, ToolkitError
 from scenes.io import stable_hash, to_jsonable, write_json
 
@@ -105,6 +105,8 @@ class Stage:
         external: digest of inputs outside the run folder, computed when keys are.
         fresh_on_change: start from an empty folder when the key changed.
         version: bump when the stage's code changes what it writes.
+        settings: the config section a planning stage plans with (``ctx.settings``), a dotted
+            key among ``config``.
     """
 
     name: str
@@ -116,6 +118,7 @@ class Stage:
     fresh_on_change: bool = True
     version: int = 1
     description: str = ""
+    settings: str | None = None
 
     def params(self, cfg: Any) -> dict[str, Any]:
         """The declared config values (what enters the key)."""
@@ -129,36 +132,56 @@ class Stage:
 
 
 class StageContext:
-    """What a running stage may touch: its declared config, its own folder, declared inputs."""
+    """What a running stage may touch: its declared config, its own folder, declared inputs.
+
+    There is no way round the declared reads: the run layout is private, other stages'
+    outputs and markers come only through :meth:`read`, :meth:`soft` and :meth:`markers`.
+    """
 
     def __init__(self, stage: Stage, cfg: Any, layout: RunLayout) -> None:
         self.stage = stage
         self.cfg = ConfigView(cfg, stage.config, stage.name)
-        self.layout = layout
+        self._layout = layout
         self.out: Any = layout.stage(stage.name)
 
     @property
     def dir(self) -> Path:
         return Path(self.out.dir)
 
+    @property
+    def settings(self) -> Any:
+        """The config section of a planning stage (its spec's ``planners.<section>``)."""
+        if self.stage.settings is None:
+            raise UndeclaredRead(f"stage {self.stage.name!r} has no planner settings")
+        return config_value(self.cfg, self.stage.settings)
+
+    def _declared(self, name: str) -> bool:
+        return name in self.stage.reads or name in self.stage.soft_reads
+
     def read(self, name: str) -> Any:
         """The outputs of stage ``name`` (declared in ``reads`` or ``soft_reads``)."""
-        if name not in self.stage.reads and name not in self.stage.soft_reads:
+        if not self._declared(name):
             raise UndeclaredRead(f"stage {self.stage.name!r} read the outputs of {name!r}, which it "
                                  "does not declare")
-        return self.layout.stage(name)
+        return self._layout.stage(name)
 
     def soft(self, name: str) -> Any | None:
         """The outputs of soft input ``name`` when it finished, else None."""
         if name not in self.stage.soft_reads:
             raise UndeclaredRead(f"stage {self.stage.name!r}: {name!r} is not a soft input")
-        out = self.layout.stage(name)
+        out = self._layout.stage(name)
         return out if out.done else None
+
+    def markers(self) -> dict[str, dict[str, Any]]:
+        """name -> marker (status, key, reason, seconds, summary) of every declared input stage
+        that has one, in the run's order."""
+        names = [n for n in self._layout.stage_names() if self._declared(n)]
+        return {n: info for n in names if (info := self._layout.stage(n).info()) is not None}
 
     def prediction_files(self) -> list[Path]:
         """The prediction files of the planning stages this stage reads (soft ones when finished)."""
         files: list[Path] = []
-        for name in PLANNING_STAGES:
+        for name in planning_stages():
             out = self.read(name) if name in self.stage.reads else (
                 self.soft(name) if name in self.stage.soft_reads else None)
             if out is not None:
@@ -169,14 +192,14 @@ class StageContext:
     def run_manifest(self) -> dict[str, Any]:
         from scenes.io import read_json
 
-        data: dict[str, Any] = read_json(self.layout.manifest, "run manifest")
+        data: dict[str, Any] = read_json(self._layout.manifest, "run manifest")
         return data
 
 
 @dataclass
 class StageOutcome:
     name: str
-    status: str  # done | skipped | failed | not-run | planned
+    status: StageStatus
     reason: str
     seconds: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
@@ -220,20 +243,20 @@ def stored(layout: RunLayout, name: str) -> tuple[str | None, str | None]:
 def _decide(i: int, st: Stage, key: str, layout: RunLayout, names: list[str], only: str | None,
             from_idx: int | None) -> tuple[bool, str]:
     status, old = stored(layout, st.name)
-    done = old if status == "done" else None
+    done = old if status == StageStatus.DONE else None
     if only is not None and st.name != only:
         return False, "not selected (--only)"
     if from_idx is not None and i >= from_idx:
         return True, f"--from {names[from_idx]}"
     if done == key:
         return False, "up to date"
-    if status == "running" and old == key:
+    if status == StageStatus.RUNNING and old == key:
         return True, "interrupted; resuming"
     if old is None:
         return True, "no finished outputs yet"
-    if status == "running":
+    if status == StageStatus.RUNNING:
         return True, "an interrupted run had another config; starting again"
-    if status == "failed":
+    if status == StageStatus.FAILED:
         return True, "last run failed"
     return True, "config or inputs changed"
 
@@ -269,7 +292,7 @@ def run_stages(layout: RunLayout, stages: list[Stage], cfg: Any, *, only: str | 
     """Run the stages that need running; a failed stage is recorded and the stages that read
     it are not run, while independent stages still run."""
     if dry_run:
-        return [StageOutcome(st.name, "planned" if run else "skipped", why, key=key)
+        return [StageOutcome(st.name, StageStatus.PLANNED if run else StageStatus.SKIPPED, why, key=key)
                 for st, run, why, key in _log_plan(plan_stages(layout, stages, cfg, only=only,
                                                                from_stage=from_stage), log)]
     names = [s.name for s in stages]
@@ -282,12 +305,12 @@ def run_stages(layout: RunLayout, stages: list[Stage], cfg: Any, *, only: str | 
         soft: dict[str, str] = {}
         for s in st.soft_reads:
             status, k = stored(layout, s)
-            done = status == "done" and s not in failed and k is not None
+            done = status == StageStatus.DONE and s not in failed and k is not None
             soft[s] = "disabled" if s not in names else (k if done and k else "absent")
         blocked = [r for r in st.reads if r in failed]
         if blocked:
             failed.add(st.name)
-            outcomes.append(StageOutcome(st.name, "not-run", f"input stage {blocked[0]} failed"))
+            outcomes.append(StageOutcome(st.name, StageStatus.NOT_RUN, f"input stage {blocked[0]} failed"))
             log(f"[----] {st.name:<12} not run: input stage {blocked[0]} failed")
             continue
         upstream = {r: keys[r] for r in st.reads}
@@ -296,7 +319,7 @@ def run_stages(layout: RunLayout, stages: list[Stage], cfg: Any, *, only: str | 
         should_run, reason = _decide(i, st, key, layout, names, only, from_idx)
         out = layout.stage(st.name)
         if not should_run:
-            outcomes.append(StageOutcome(st.name, "skipped", reason, summary=out.summary(), key=key))
+            outcomes.append(StageOutcome(st.name, StageStatus.SKIPPED, reason, summary=out.summary(), key=key))
             log(f"[skip] {st.name:<12} {reason}")
             continue
         outcomes.append(_run_one(st, cfg, layout, key, reason, out, failed, log))
@@ -314,9 +337,9 @@ def _run_one(st: Stage, cfg: Any, layout: RunLayout, key: str, reason: str, out:
              failed: set[str], log: Callable[[str], None]) -> StageOutcome:
     status, old = stored(layout, st.name)
     out.dir.mkdir(parents=True, exist_ok=True)
-    if st.fresh_on_change and not (status == "running" and old == key):
+    if st.fresh_on_change and not (status == StageStatus.RUNNING and old == key):
         _clear(out.dir)
-    write_json(out.marker, {"status": "running", "key": key, "params": st.params(cfg)})
+    write_json(out.marker, {"status": StageStatus.RUNNING, "key": key, "params": st.params(cfg)})
     log(f"[run ] {st.name:<12} {reason}" + (f" -- {st.description}" if st.description else ""))
     t0 = time.perf_counter()
     token = CURRENT_STAGE.set(st.name)
@@ -326,25 +349,25 @@ def _run_one(st: Stage, cfg: Any, layout: RunLayout, key: str, reason: str, out:
         seconds = time.perf_counter() - t0
         failed.add(st.name)
         why = f"{type(err).__name__}: {err}"
-        write_json(out.marker, {"status": "failed", "key": key, "reason": why, "seconds": seconds})
+        write_json(out.marker, {"status": StageStatus.FAILED, "key": key, "reason": why, "seconds": seconds})
         log(f"[FAIL] {st.name:<12} {why}")
         if not isinstance(err, ToolkitError):
             import traceback
 
             traceback.print_exc()
-        return StageOutcome(st.name, "failed", why, seconds, key=key)
+        return StageOutcome(st.name, StageStatus.FAILED, why, seconds, key=key)
     finally:
         CURRENT_STAGE.reset(token)
     seconds = time.perf_counter() - t0
-    write_json(out.marker, {"status": "done", "key": key, "seconds": seconds, "summary": summary,
+    write_json(out.marker, {"status": StageStatus.DONE, "key": key, "seconds": seconds, "summary": summary,
                             "params": st.params(cfg)})
     log(f"[done] {st.name:<12} {seconds:.1f} s")
-    return StageOutcome(st.name, "done", reason, seconds, summary, key)
+    return StageOutcome(st.name, StageStatus.DONE, reason, seconds, summary, key)
 
 
 def outcomes_json(outcomes: list[StageOutcome]) -> list[dict[str, Any]]:
     return [dataclasses.asdict(o) for o in outcomes]
 
 
-__all__ = ["MARKER", "ConfigView", "Stage", "StageContext", "StageOutcome", "UndeclaredRead",
+__all__ = ["MARKER", "ConfigView", "Stage", "StageContext", "StageOutcome", "StageStatus", "UndeclaredRead",
            "config_value", "expected_keys", "plan_stages", "run_stages"]

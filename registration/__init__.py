@@ -1,4 +1,4 @@
-"""Frame registration and executed-track recovery (DESIGN.md stage 1, "register").
+"""Frame registration and executed-track recovery (stage "register", docs/ARCHITECTURE.md).
 
 Convention: ``H_ref_from_cur`` (3x3 float64) maps current-frame pixels (x right, y down)
 into the reference frame; see :mod:`registration.geometry`.

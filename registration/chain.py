@@ -356,6 +356,312 @@ class _Frames:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+class SequenceRegistrar:
+    """The one-pass registration of a sequence (:func:`register_sequence`) as a small object.
+
+    Drive it as ``step(1)``, ``step(2)``, ... ``step(n - 1)`` (frame ``j`` has arrived),
+    then :meth:`flush`, :meth:`close` and :meth:`result`. ``step(j)`` runs four phases,
+    each of which can be called on its own:
+
+    1. :meth:`link_consecutive` registers (j-1, j) and :meth:`link_bridges` the bridges
+       over earlier failed pairs that end at j;
+    2. :meth:`link_keyframe` registers j directly against the keyframe (drift control);
+    3. :meth:`check_cycle` makes the (j-2, j) cycle check now, or defers it until no
+       keyframe link can span the triple any more (:meth:`resolve`);
+    4. :meth:`release` drops the prepared frames that no later link can touch.
+
+    Frames are addressed by their index in ``ids``; every matrix is ``H_ref_from_cur``
+    (3, 3) float64 in full-resolution px, ``ref`` the earlier frame.
+
+    Attributes:
+        cfg: the :class:`SequenceConfig`; ``chash`` its hash, stored in every new link.
+        ids: the frame ids in time order; ``pos`` maps an id back to its index.
+        frames: the prepared frames with read-ahead (:class:`_Frames`).
+        links: link key -> every :class:`Link` attempted so far, in the order attempted.
+        into: later frame index -> its usable edges ``(earlier index, cost, H_earlier_from_later)``
+            (cost 1, weak ``WEAK_EDGE_COST``; keyframe links rejected as outliers are removed).
+        skipped: reason -> number of links not registered because the chain made them redundant.
+        linked_to: frame index -> the later frame its consecutive or bridge link reaches.
+        failed_at: indices i whose (i, i+1) failed and is not bridged yet.
+        disagreements: keyframe id -> per accepted keyframe link, the mean corner distance
+            between the direct and the chained estimate (px of the keyframe).
+        spans: accepted keyframe links as ``(keyframe index, j)``.
+        pending: triples t whose (t, t+2) check waits for a spanning keyframe link.
+        key: index of the current keyframe.
+        last_linked: the last frame linked directly to the keyframe (the keyframe's
+            neighbour right after a new keyframe starts).
+        consistent: whether that link agreed with the chain within ``keyframe_consistent_px``.
+    """
+
+    def __init__(self, frame_ids: Iterable[str], load: ImageLoader, *, config: SequenceConfig | None = None,
+                 mask: MaskLoader | None = None, cache: Mapping[str, Link] | None = None,
+                 on_link: Callable[[Link], None] | None = None,
+                 attitude: Callable[[str], Attitude | None] | None = None,
+                 size: Callable[[str], tuple[int, int]] | None = None) -> None:
+        """The arguments are :func:`register_sequence`'s; starts the read-ahead workers."""
+        self.cfg = config or SequenceConfig()
+        self.chash = self.cfg.hash
+        self.ids = tuple(frame_ids)
+        self.n = len(self.ids)
+        self.frames = _Frames(self.ids, load, mask, size, self.cfg.pair, self.cfg.prefetch, self.cfg.workers)
+        self.cache: Mapping[str, Link] = cache or {}
+        self.on_link = on_link
+        self.attitude = attitude
+        self.sizes_known = size is not None
+        self.pos = {f: k for k, f in enumerate(self.ids)}
+        self.links: dict[str, Link] = {}
+        self.into: dict[int, list[tuple[int, float, NDArray[np.float64]]]] = {}
+        self.skipped: dict[str, int] = {}
+        self.linked_to: dict[int, int] = {}
+        self.failed_at: set[int] = set()
+        self.disagreements: dict[str, list[float]] = {}
+        self.spans: list[tuple[int, int]] = []
+        self.pending: list[int] = []
+        self.key, self.last_linked, self.consistent = 0, 0, False
+
+    # ------------------------------------------------------------ links and the graph
+
+    def usable(self, r: RegistrationResult) -> bool:
+        """Whether a result may be an edge of the graph (``ok``, or ``weak`` with ``accept_weak``)."""
+        return r.status == PairStatus.OK or (self.cfg.accept_weak and r.status == PairStatus.WEAK)
+
+    def pair_config(self, i: int, j: int) -> tuple[RegistrationConfig, str | None]:
+        """The pair settings of (i, j): ``cfg.pair`` with the motion model chosen from the two
+        frames' attitudes (``auto_motion_model``), and why that model (None: not chosen)."""
+        if not self.cfg.auto_motion_model or self.attitude is None:
+            return self.cfg.pair, None
+        model, why = pair_model(self.attitude(self.ids[i]), self.attitude(self.ids[j]),
+                                self.cfg.attitude_tolerance_deg)
+        return dataclasses.replace(self.cfg.pair, model=model), why
+
+    def keep(self, lk: Link) -> Link:
+        """Record a link, and add it to ``into`` when it is usable and not a rejected keyframe link."""
+        self.links[lk.key] = lk
+        if self.usable(lk.result) and not lk.result.details.get("keyframe_rejected"):
+            i, j = self.pos[lk.ref], self.pos[lk.cur]
+            cost = 1.0 if lk.result.status == PairStatus.OK else WEAK_EDGE_COST
+            self.into.setdefault(j, []).append((i, cost, lk.result.H_ref_from_cur))
+        return lk
+
+    def link(self, i: int, j: int, kind: str, H_init: NDArray[np.float64] | None = None,
+             H_guess: NDArray[np.float64] | None = None) -> Link:
+        """The ``kind`` link of frame j into frame i: the one already made, else the cached one
+        of this config hash, else a new registration (passed to ``on_link``).
+
+        ``H_init`` (3, 3) is a prior ``H_i_from_j`` that matching is guided by (the chained
+        estimate of a keyframe link); ``H_guess`` a motion guess tried first (the previous
+        pair's, see :func:`registration.pairwise.register_prepared`). A frame that cannot be
+        read makes the link fail with that reason.
+        """
+        key = link_key(self.ids[i], self.ids[j], kind)
+        if key in self.links:
+            return self.links[key]
+        hit = self.cache.get(key)
+        if hit is not None and hit.config_hash == self.chash:
+            return self.keep(hit)
+        a, b = self.frames.get(i), self.frames.get(j)
+        if isinstance(a, str) or isinstance(b, str):
+            res = failed(a if isinstance(a, str) else str(b), self.cfg.pair)
+        else:
+            pcfg, why = self.pair_config(i, j)
+            res = register_prepared(a, b, pcfg, H_init=H_init, H_guess=H_guess)
+            if why is not None:
+                res = _with_details(res, {**res.details, "motion_model": why})
+        lk = self.keep(Link(self.ids[i], self.ids[j], kind, res, self.chash))
+        if self.on_link is not None:
+            self.on_link(lk)
+        return lk
+
+    def chained(self, i_ref: int, i_cur: int) -> NDArray[np.float64] | None:
+        """(3, 3) ``H_{i_ref <- i_cur}`` along the cheapest path of usable edges inside
+        [i_ref, i_cur] (None: no such path)."""
+        best: dict[int, tuple[float, NDArray[np.float64]]] = {i_ref: (0.0, np.eye(3))}
+        for f in range(i_ref + 1, i_cur + 1):
+            for i, cost, H in self.into.get(f, []):
+                if i in best and (f not in best or best[i][0] + cost < best[f][0] - 1e-12):
+                    best[f] = (best[i][0] + cost, compose(best[i][1], H))
+        hit = best.get(i_cur)
+        return None if hit is None else hit[1]
+
+    def reject(self, lk: Link, why: str) -> None:
+        """Mark a keyframe link as an outlier (``details["keyframe_rejected"]``) and take it out of ``into``."""
+        self.links[lk.key] = Link(lk.ref, lk.cur, lk.kind,
+                                  _with_details(lk.result, {**lk.result.details, "keyframe_rejected": why}),
+                                  lk.config_hash)
+        i, j = self.pos[lk.ref], self.pos[lk.cur]
+        self.into[j] = [e for e in self.into.get(j, []) if not (e[0] == i and e[2] is lk.result.H_ref_from_cur)]
+
+    def skip(self, why: str) -> None:
+        """Count a link not registered because the chain made it redundant."""
+        self.skipped[why] = self.skipped.get(why, 0) + 1
+
+    # ------------------------------------------------------------ the phases of a step
+
+    def step(self, j: int) -> None:
+        """Frame ``j`` (1 <= j < n) has arrived: link it, check a cycle, release old frames."""
+        self.link_consecutive(j)
+        self.link_bridges(j)
+        self.link_keyframe(j)
+        self.check_cycle(j)
+        self.release(j)
+
+    def link_consecutive(self, j: int) -> Link:
+        """Phase 1a: the consecutive link (j-1, j), guided by the previous pair's motion
+        (``motion_prior``: constant velocity). Its outcome sets how many keypoints are
+        detected ahead, and whether (j-1) waits for a bridge (``failed_at``)."""
+        cfg = self.cfg
+        prev = self.links.get(link_key(self.ids[j - 2], self.ids[j - 1], "consecutive")) if j >= 2 else None
+        prior = prev.result.H_ref_from_cur if cfg.motion_prior and prev and self.usable(prev.result) else None
+        lk = self.link(j - 1, j, "consecutive", H_guess=prior)
+        if cfg.pair.match_subset and "subset_attempt" in lk.result.details:
+            self.frames.budget = None  # this pair needed every keypoint: detect them all ahead
+        elif cfg.pair.match_subset and lk.result.details.get("keypoints_matched"):
+            self.frames.budget = cfg.pair.match_subset
+        if self.usable(lk.result):
+            self.linked_to[j - 1] = j
+        else:
+            self.failed_at.add(j - 1)
+        return lk
+
+    def link_bridges(self, j: int) -> None:
+        """Phase 1b: a bridge (i, j) over every failed (i, i+1) with 2 <= j - i <= max_bridge + 1;
+        a failure older than that is given up (the sequence is cut there)."""
+        for i in sorted(self.failed_at):
+            if j - i < 2:
+                continue
+            if j - i > self.cfg.max_bridge + 1:
+                self.failed_at.discard(i)
+                continue
+            if self.usable(self.link(i, j, "bridge").result):
+                self.linked_to[i] = j
+                self.failed_at.discard(i)
+
+    def link_keyframe(self, j: int) -> None:
+        """Phase 2: drift control. While j still overlaps the keyframe by ``keyframe_min_overlap``
+        (predicted through the chain) and lies within ``keyframe_max_gap`` frames of it, j is
+        registered directly against it (every ``keyframe_stride``-th frame while the chain
+        agrees); otherwise the previous frame becomes the keyframe."""
+        cfg = self.cfg
+        if not (cfg.keyframes and j >= 2 and j - self.key >= 2):
+            return
+        pred = self.chained(self.key, j)
+        size_k, size_j = self.frames.size(self.key), self.frames.size(j)
+        if (pred is None or size_k is None or size_j is None or j - self.key > cfg.keyframe_max_gap
+                or overlap_fraction(pred, size_k, size_j) < cfg.keyframe_min_overlap):
+            self.key = self.last_linked = j - 1  # the previous frame becomes the keyframe; j is its neighbour
+        elif self.consistent and j - self.last_linked < cfg.keyframe_stride:
+            self.skip("keyframe: the chain agreed with the last keyframe link (stride)")
+        else:
+            self.link_to_keyframe(j, pred, size_j)
+
+    def link_to_keyframe(self, j: int, pred: NDArray[np.float64], size_j: tuple[int, int]) -> None:
+        """Register j against the keyframe with the chained (3, 3) ``pred`` as the prior; a
+        failed link, or one more than ``keyframe_max_disagreement_px`` (mean corner distance
+        over frame j's ``size_j`` = (w, h)) from ``pred``, starts a new keyframe at j-1."""
+        cfg = self.cfg
+        kl = self.link(self.key, j, "keyframe", H_init=pred)
+        if not self.usable(kl.result):
+            self.key = self.last_linked = j - 1
+            self.consistent = False
+            return
+        d = corner_error_px(kl.result.H_ref_from_cur, pred, *size_j)
+        if d > cfg.keyframe_max_disagreement_px:
+            self.reject(kl, f"direct estimate {d:.1f} px from the chained one > {cfg.keyframe_max_disagreement_px}")
+            self.key = self.last_linked = j - 1
+            self.consistent = False
+        else:
+            self.disagreements.setdefault(self.ids[self.key], []).append(d)
+            self.spans.append((self.key, j))
+            self.last_linked, self.consistent = j, d <= cfg.keyframe_consistent_px
+
+    def check_cycle(self, j: int) -> None:
+        """Phase 3: the (j-2, j) cycle check. With keyframes, only every ``cycle_check_every``-th
+        triple is checked at once; the others wait in ``pending`` for a spanning keyframe link."""
+        cfg = self.cfg
+        if not (cfg.cycle_checks and j >= 2):
+            return
+        t = j - 2
+        if not cfg.keyframes or t % cfg.cycle_check_every == 0:
+            self.check_triple(t)
+        else:
+            self.pending.append(t)
+        self.resolve(j)
+
+    def check_triple(self, t: int) -> None:
+        """Register (t, t+2) without a prior, when (t, t+1) and (t+1, t+2) are usable and their
+        composition predicts an overlap of at least ``min_overlap_ok``."""
+        ab = self.links.get(link_key(self.ids[t], self.ids[t + 1], "consecutive"))
+        bc = self.links.get(link_key(self.ids[t + 1], self.ids[t + 2], "consecutive"))
+        if not (ab and bc and ab.result.usable and bc.result.usable):
+            return
+        s_a, s_c = self.frames.size(t), self.frames.size(t + 2)
+        pred = compose(ab.result.H_ref_from_cur, bc.result.H_ref_from_cur)
+        if s_a is None or s_c is None or overlap_fraction(pred, s_a, s_c) < self.cfg.pair.quality.min_overlap_ok:
+            return
+        self.link(t, t + 2, "skip2")
+
+    def resolve(self, upto: int | None) -> None:
+        """Decide the pending triples that no later keyframe link can span any more (frame
+        ``upto`` has arrived; None: the sequence has ended). A triple that an accepted keyframe
+        link spans is skipped: that link is a loop check over more frames."""
+        keep_pending = []
+        for t in self.pending:
+            if any(k <= t and t + 2 <= j for k, j in self.spans):
+                self.skip("skip2: spanned by an accepted keyframe link (a loop check over more frames)")
+            elif upto is None or t < self.key or upto >= t + 1 + self.cfg.keyframe_stride:
+                self.check_triple(t)
+            else:
+                keep_pending.append(t)
+        self.pending = keep_pending
+
+    def release(self, j: int) -> None:
+        """Phase 4: drop the prepared frames before the keyframe, the oldest bridge start
+        and the pending triples (no later link touches them)."""
+        floor = min([self.key, j - self.cfg.max_bridge - 1, *self.pending, *(t + 2 for t in self.pending)])
+        self.frames.release_before(max(floor, 0))
+
+    # ------------------------------------------------------------ the end of the pass
+
+    def flush(self) -> None:
+        """After the last frame: decide every triple still pending."""
+        self.resolve(None)
+
+    def close(self) -> None:
+        """Stop the read-ahead workers."""
+        self.frames.close()
+
+    def cycle_errors(self, chain_frames: tuple[str, ...]) -> list[float]:
+        """Per triple (t, t+1, t+2) with t in the chain and all three links usable: the
+        cycle-consistency error ``H_{t,t+1} H_{t+1,t+2}`` vs ``H_{t,t+2}`` (px of frame t over the overlap)."""
+        ids, links = self.ids, self.links
+        cyc: list[float] = []
+        for t in range(self.n - 2):
+            if ids[t] not in chain_frames:
+                continue
+            ab = links.get(link_key(ids[t], ids[t + 1], "consecutive"))
+            bc = links.get(link_key(ids[t + 1], ids[t + 2], "consecutive"))
+            ac = links.get(link_key(ids[t], ids[t + 2], "skip2"))
+            if ab and bc and ac and ab.result.usable and bc.result.usable and ac.result.usable:
+                cyc.append(cycle_error_overlap_px(ab.result.H_ref_from_cur, bc.result.H_ref_from_cur,
+                                                  ac.result.H_ref_from_cur, self.frames.sizes[ids[t]],
+                                                  self.frames.sizes[ids[t + 2]]))
+        return cyc
+
+    def result(self) -> SequenceRegistration:
+        """The :class:`SequenceRegistration` of the links so far: chains, gaps and drift."""
+        all_links = list(self.links.values())
+        edges = [lk for lk in all_links if self.usable(lk.result) and not lk.result.details.get("keyframe_rejected")]
+        if self.sizes_known:  # cheap: every frame's size, for overlap figures downstream
+            for k in range(self.n):
+                self.frames.size(k)
+        reg = _assemble(self.ids, self.frames.sizes, edges, all_links, self.chash, self.cfg.accept_weak)
+        chains = tuple(ChainInfo(c.index, c.frames, tuple(self.cycle_errors(c.frames)),
+                                 tuple(d for f in c.frames for d in self.disagreements.get(f, [])))
+                       for c in reg.chains)
+        return SequenceRegistration(self.ids, dict(self.frames.sizes), tuple(all_links), chains, reg.gaps,
+                                    self.chash, skipped=dict(self.skipped))
+
+
 def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: SequenceConfig | None = None,
                       mask: MaskLoader | None = None, cache: Mapping[str, Link] | None = None,
                       on_link: Callable[[Link], None] | None = None,
@@ -369,6 +675,7 @@ def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: Se
     accepted keyframe link already spans that triple (then only every
     ``cycle_check_every``-th triple is checked, as a drift sample). Links that the
     chain's consistency makes redundant are skipped and counted in ``skipped``.
+    The pass is a :class:`SequenceRegistrar` stepped once per frame.
 
     Args:
         frame_ids: the frames in time order.
@@ -388,194 +695,18 @@ def register_sequence(frame_ids: Iterable[str], load: ImageLoader, *, config: Se
     """
     from tqdm import tqdm
 
-    cfg = config or SequenceConfig()
-    chash = cfg.hash
-    ids = tuple(frame_ids)
-    n = len(ids)
-    frames = _Frames(ids, load, mask, size, cfg.pair, cfg.prefetch, cfg.workers)
-    links: dict[str, Link] = {}
-    cache = cache or {}
-    skipped: dict[str, int] = {}
-    into: dict[int, list[tuple[int, float, NDArray[np.float64]]]] = {}  # usable edges by later frame
-    pos = {f: k for k, f in enumerate(ids)}
-
-    def usable(r: RegistrationResult) -> bool:
-        return r.status == PairStatus.OK or (cfg.accept_weak and r.status == PairStatus.WEAK)
-
-    def pair_config(i: int, j: int) -> tuple[RegistrationConfig, str | None]:
-        if not cfg.auto_motion_model or attitude is None:
-            return cfg.pair, None
-        model, why = pair_model(attitude(ids[i]), attitude(ids[j]), cfg.attitude_tolerance_deg)
-        return dataclasses.replace(cfg.pair, model=model), why
-
-    def keep(lk: Link) -> Link:
-        links[lk.key] = lk
-        if usable(lk.result) and not lk.result.details.get("keyframe_rejected"):
-            i, j = pos[lk.ref], pos[lk.cur]
-            cost = 1.0 if lk.result.status == PairStatus.OK else WEAK_EDGE_COST
-            into.setdefault(j, []).append((i, cost, lk.result.H_ref_from_cur))
-        return lk
-
-    def run(i: int, j: int, kind: str, H_init: NDArray[np.float64] | None = None,
-            H_guess: NDArray[np.float64] | None = None) -> Link:
-        key = link_key(ids[i], ids[j], kind)
-        if key in links:
-            return links[key]
-        hit = cache.get(key)
-        if hit is not None and hit.config_hash == chash:
-            return keep(hit)
-        a, b = frames.get(i), frames.get(j)
-        if isinstance(a, str) or isinstance(b, str):
-            res = failed(a if isinstance(a, str) else str(b), cfg.pair)
-        else:
-            pcfg, why = pair_config(i, j)
-            res = register_prepared(a, b, pcfg, H_init=H_init, H_guess=H_guess)
-            if why is not None:
-                res = _with_details(res, {**res.details, "motion_model": why})
-        lk = keep(Link(ids[i], ids[j], kind, res, chash))
-        if on_link is not None:
-            on_link(lk)
-        return lk
-
-    def chained(i_ref: int, i_cur: int) -> NDArray[np.float64] | None:
-        """H_{i_ref <- i_cur} along the cheapest path of usable edges inside [i_ref, i_cur]."""
-        best: dict[int, tuple[float, NDArray[np.float64]]] = {i_ref: (0.0, np.eye(3))}
-        for f in range(i_ref + 1, i_cur + 1):
-            for i, cost, H in into.get(f, []):
-                if i in best and (f not in best or best[i][0] + cost < best[f][0] - 1e-12):
-                    best[f] = (best[i][0] + cost, compose(best[i][1], H))
-        hit = best.get(i_cur)
-        return None if hit is None else hit[1]
-
-    def reject(lk: Link, why: str) -> None:
-        links[lk.key] = Link(lk.ref, lk.cur, lk.kind, _with_details(lk.result, {**lk.result.details,
-                                                                                 "keyframe_rejected": why}),
-                             lk.config_hash)
-        i, j = pos[lk.ref], pos[lk.cur]
-        into[j] = [e for e in into.get(j, []) if not (e[0] == i and e[2] is lk.result.H_ref_from_cur)]
-
-    def skip(why: str) -> None:
-        skipped[why] = skipped.get(why, 0) + 1
-
-    nxt: dict[int, int] = {}          # frame index -> the later frame it is linked to
-    failed_at: set[int] = set()       # i whose (i, i+1) failed and is not bridged yet
-    disagreements: dict[str, list[float]] = {}
-    spans: list[tuple[int, int]] = []  # accepted keyframe links (key, j)
-    pending: list[int] = []           # triples t whose (t, t+2) check waits for a spanning keyframe link
-    key, last_linked, consistent = 0, 0, False
-
-    def check_triple(t: int) -> None:
-        ab = links.get(link_key(ids[t], ids[t + 1], "consecutive"))
-        bc = links.get(link_key(ids[t + 1], ids[t + 2], "consecutive"))
-        if not (ab and bc and ab.result.usable and bc.result.usable):
-            return
-        s_a, s_c = frames.size(t), frames.size(t + 2)
-        pred = compose(ab.result.H_ref_from_cur, bc.result.H_ref_from_cur)
-        if s_a is None or s_c is None or overlap_fraction(pred, s_a, s_c) < cfg.pair.quality.min_overlap_ok:
-            return
-        run(t, t + 2, "skip2")
-
-    def resolve(upto: int | None) -> None:
-        """Decide the pending triples that no later keyframe link can span any more."""
-        keep_pending = []
-        for t in pending:
-            if any(k <= t and t + 2 <= j for k, j in spans):
-                skip("skip2: spanned by an accepted keyframe link (a loop check over more frames)")
-            elif upto is None or t < key or upto >= t + 1 + cfg.keyframe_stride:
-                check_triple(t)
-            else:
-                keep_pending.append(t)
-        pending[:] = keep_pending
-
-    bar = tqdm(total=max(n - 1, 0), desc="register", unit="frame", disable=not progress)
+    reg = SequenceRegistrar(frame_ids, load, config=config, mask=mask, cache=cache, on_link=on_link,
+                            attitude=attitude, size=size)
+    bar = tqdm(total=max(reg.n - 1, 0), desc="register", unit="frame", disable=not progress)
     try:
-        for j in range(1, n):
-            # 1. consecutive pair, and the bridges over earlier failures that end at j
-            prev = links.get(link_key(ids[j - 2], ids[j - 1], "consecutive")) if j >= 2 else None
-            prior = prev.result.H_ref_from_cur if cfg.motion_prior and prev and usable(prev.result) else None
-            lk = run(j - 1, j, "consecutive", H_guess=prior)
-            if cfg.pair.match_subset and "subset_attempt" in lk.result.details:
-                frames.budget = None  # this pair needed every keypoint: detect them all ahead
-            elif cfg.pair.match_subset and lk.result.details.get("keypoints_matched"):
-                frames.budget = cfg.pair.match_subset
-            if usable(lk.result):
-                nxt[j - 1] = j
-            else:
-                failed_at.add(j - 1)
-            for i in sorted(failed_at):
-                if j - i < 2:
-                    continue
-                if j - i > cfg.max_bridge + 1:
-                    failed_at.discard(i)
-                    continue
-                if usable(run(i, j, "bridge").result):
-                    nxt[i] = j
-                    failed_at.discard(i)
-            # 2. keyframe link (drift control)
-            if cfg.keyframes and j >= 2 and j - key >= 2:
-                pred = chained(key, j)
-                size_k, size_j = frames.size(key), frames.size(j)
-                if (pred is None or size_k is None or size_j is None or j - key > cfg.keyframe_max_gap
-                        or overlap_fraction(pred, size_k, size_j) < cfg.keyframe_min_overlap):
-                    key = last_linked = j - 1  # the previous frame becomes the keyframe; j is its neighbour
-                elif consistent and j - last_linked < cfg.keyframe_stride:
-                    skip("keyframe: the chain agreed with the last keyframe link (stride)")
-                else:
-                    kl = run(key, j, "keyframe", H_init=pred)
-                    if not usable(kl.result):
-                        key = last_linked = j - 1
-                        consistent = False
-                    else:
-                        d = corner_error_px(kl.result.H_ref_from_cur, pred, *size_j)
-                        if d > cfg.keyframe_max_disagreement_px:
-                            reject(kl, f"direct estimate {d:.1f} px from the chained one > "
-                                       f"{cfg.keyframe_max_disagreement_px}")
-                            key = last_linked = j - 1
-                            consistent = False
-                        else:
-                            disagreements.setdefault(ids[key], []).append(d)
-                            spans.append((key, j))
-                            last_linked, consistent = j, d <= cfg.keyframe_consistent_px
-            # 3. the (j-2, j) cycle check, now or once no keyframe link can span it
-            if cfg.cycle_checks and j >= 2:
-                t = j - 2
-                if not cfg.keyframes or t % cfg.cycle_check_every == 0:
-                    check_triple(t)
-                else:
-                    pending.append(t)
-                resolve(j)
-            floor = min([key, j - cfg.max_bridge - 1, *pending, *(t + 2 for t in pending)])
-            frames.release_before(max(floor, 0))
+        for j in range(1, reg.n):
+            reg.step(j)
             bar.update(1)
-        resolve(None)
+        reg.flush()
     finally:
         bar.close()
-        frames.close()
-
-    # chains, gaps and drift
-    all_links = list(links.values())
-    edges = [lk for lk in all_links if usable(lk.result) and not lk.result.details.get("keyframe_rejected")]
-    if size is not None:  # cheap: every frame's size, for overlap figures downstream
-        for k in range(n):
-            frames.size(k)
-    reg = _assemble(ids, frames.sizes, edges, all_links, chash, cfg.accept_weak)
-    chains = []
-    for c in reg.chains:
-        cyc = []
-        for t in range(n - 2):
-            if ids[t] not in c.frames:
-                continue
-            ab = links.get(link_key(ids[t], ids[t + 1], "consecutive"))
-            bc = links.get(link_key(ids[t + 1], ids[t + 2], "consecutive"))
-            ac = links.get(link_key(ids[t], ids[t + 2], "skip2"))
-            if ab and bc and ac and ab.result.usable and bc.result.usable and ac.result.usable:
-                cyc.append(cycle_error_overlap_px(ab.result.H_ref_from_cur, bc.result.H_ref_from_cur,
-                                                  ac.result.H_ref_from_cur, frames.sizes[ids[t]],
-                                                  frames.sizes[ids[t + 2]]))
-        kd = [d for f in c.frames for d in disagreements.get(f, [])]
-        chains.append(ChainInfo(c.index, c.frames, tuple(cyc), tuple(kd)))
-    return SequenceRegistration(ids, dict(frames.sizes), tuple(all_links), tuple(chains), reg.gaps, chash,
-                                skipped=dict(skipped))
+        reg.close()
+    return reg.result()
 
 
 def _with_details(res: RegistrationResult, details: dict[str, Any]) -> RegistrationResult:

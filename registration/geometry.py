@@ -1,6 +1,6 @@
 """Homography helpers with one direction convention.
 
-Convention (DESIGN.md, STYLE.md): ``H_ref_from_cur`` is a 3x3 float64 matrix that maps
+Convention (docs/ARCHITECTURE.md, "Coordinates"): ``H_ref_from_cur`` is a 3x3 float64 matrix that maps
 pixel coordinates (x right, y down, centre of the top-left pixel at (0, 0)) of the
 *current* frame into the *reference* frame, acting on column vectors ``[x, y, 1]``::
 

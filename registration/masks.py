@@ -44,7 +44,7 @@ def moving_object_mask(label_json: str | Path, labels: Iterable[str], *, dilate_
     Uses ``scenes.labelme.rasterize`` (points become discs of ``point_radius_px``, e.g.
     the UGV marker); other labels are ignored. Returns (imageHeight, imageWidth) uint8.
     """
-    from scenes.labelme import rasterize
+    from costmaps.rasterize import rasterize
 
     names = ["__static__", *labels]
     cls = rasterize(label_json, names, unknown="ignore", point_radius_px=point_radius_px)

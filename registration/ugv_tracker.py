@@ -368,11 +368,369 @@ class _Evidence:
 
 # ------------------------------------------------------------------ the localiser
 
+@dataclass(frozen=True)
+class CanvasView:
+    """One frame warped onto the ground-stabilised canvas.
+
+    Attributes:
+        frame_id: the frame.
+        M: (3, 3) float64 canvas px <- frame px.
+        rgb: (C, C, 3) uint8 the frame on the canvas (black outside it).
+        grey: (C, C) uint8 the same, grey.
+        valid: (C, C) bool canvas pixels inside the frame.
+        frame_wh: (width, height) of the frame in px.
+    """
+
+    frame_id: str
+    M: NDArray[np.float64]
+    rgb: NDArray[np.uint8]
+    grey: NDArray[np.uint8]
+    valid: NDArray[np.bool_]
+    frame_wh: tuple[int, int]
+
+
+#: tie-break bonus of each source: the tracker and moving blobs carry the most evidence
+_SOURCE_BONUS = {"tracker": 0.03, "motion": 0.02, "template": 0.0, "prediction": -0.05}
+
+#: a scored candidate: (1.0 verified / 0.0 rejected, confidence + source bonus, candidate,
+#: confidence, the reason it was rejected or "")
+Scored = tuple[float, float, _Candidate, float, str]
+
+
+class UgvTracker:
+    """The localiser of :func:`track_ugv` as a stateful estimator, in the manner of OpenCV's
+    tracker API: :meth:`init` on the seed frame, then :meth:`update` once per later frame
+    with the registration from the previous frame.
+
+    :meth:`update` runs these phases, each callable on its own: :meth:`predict` (the
+    constant-velocity prediction, re-centring the canvas), :meth:`to_canvas` (warp the
+    frame), :meth:`foreground` (motion-compensated change detection), :meth:`evidence`,
+    :meth:`candidates` and :meth:`rank` (propose and verify), then :meth:`accept`,
+    :meth:`lose` or :meth:`coast_outside` (update the state, report the frame).
+
+    Canvas px are those of the ground-stabilised canvas (C x C, ``C = canvas_px``), a
+    similarity ``A`` of the seed frame's px.
+
+    Attributes (set by :meth:`init`, advanced by :meth:`update`):
+        cfg: the :class:`UgvTrackerConfig`; ``make`` builds appearance trackers.
+        C: canvas side (px); ``centre`` (2,) its centre.
+        wh: (w, h) of the vehicle in seed-frame px (the seed box, or estimated).
+        k: canvas px per seed-frame px; ``bw``, ``bh`` the vehicle box on the canvas
+            (px, at least 6); ``size`` the larger side.
+        A: (3, 3) canvas px <- seed-frame px (scale and shift; shifted when re-centred).
+        H_seed_from_cur: (3, 3) the last frame's px -> seed-frame px (chained registration).
+        pos: (2,) the vehicle's position on the canvas (verified, or the prediction while lost).
+        vel: (2,) smoothed velocity, canvas px / frame.
+        lost_for: frames since the last verified position (0: tracking).
+        levels: appearances (NCC) of the recent ok frames.
+        seed_bank: the seed's templates (kept turned by ``seed_angles_deg``); ``recent``
+            those of recent verified frames, newest first.
+        history: recent frames and their ``H_seed_from_cur``, for the background.
+        trk: the appearance tracker running on the canvas.
+    """
+
+    def __init__(self, config: UgvTrackerConfig | None = None, tracker_factory: TrackerFactory | None = None
+                 ) -> None:
+        """``tracker_factory`` builds the appearance tracker (default: OpenCV's, by
+        ``config.appearance``; a ConfigError when this OpenCV build lacks it)."""
+        self.cfg = cfg = config or UgvTrackerConfig()
+        self.make = tracker_factory or opencv_tracker(cfg.appearance)
+        self.C = cfg.canvas_px
+        self.centre = np.array([(self.C - 1) / 2, (self.C - 1) / 2])
+        self.wh: tuple[float, float] = (cfg.point_box_px, cfg.point_box_px)
+        self.k = 1.0
+        self.bw = self.bh = 6
+        self.size = 6.0
+        self.A = np.eye(3)
+        self.H_seed_from_cur = np.eye(3)
+        self.pos = self.centre.copy()
+        self.vel = np.zeros(2)
+        self.lost_for = 0
+        self.levels: deque[float] = deque(maxlen=15)
+        self.seed_bank: list[NDArray[np.float32]] = []
+        self.recent: deque[list[NDArray[np.float32]]] = deque(maxlen=max(cfg.bank_size - 1, 1))
+        self.history: deque[tuple[NDArray[np.uint8], NDArray[np.float64]]] = deque(
+            maxlen=max(cfg.background_lags) + 1)
+        self.trk: AppearanceTracker | None = None
+
+    # ------------------------------------------------------------ geometry of the canvas
+
+    def canvas_from_seed(self, anchor_seed_xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(3, 3) canvas px <- seed-frame px: scale ``k`` with ``anchor_seed_xy`` (2,) at the centre."""
+        k, centre = self.k, self.centre
+        return np.array([[k, 0, centre[0] - k * anchor_seed_xy[0]], [0, k, centre[1] - k * anchor_seed_xy[1]],
+                         [0, 0, 1.0]])
+
+    def warp(self, img: NDArray[np.uint8], M: NDArray[np.float64]) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        """``img`` warped by ``M`` (canvas <- image) onto the (C, C) canvas, and where it is valid."""
+        C = self.C
+        can = cv2.warpPerspective(img, M, (C, C), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
+        valid = cv2.warpPerspective(np.full(img.shape[:2], 255, np.uint8), M, (C, C), flags=cv2.INTER_NEAREST)
+        return np.asarray(can, dtype=np.uint8), valid > 0
+
+    def box_at(self, xy: NDArray[np.float64]) -> tuple[int, int, int, int]:
+        """Integer ``(x, y, w, h)`` of the vehicle box centred on ``xy`` (canvas px)."""
+        return _box_at(xy, self.bw, self.bh)
+
+    def templates_at(self, grey: NDArray[np.uint8], xy: NDArray[np.float64], angles: tuple[float, ...]
+                     ) -> list[NDArray[np.float32]]:
+        """The box at ``xy`` of the (C, C) canvas ``grey``, and the same turned by each angle
+        (degrees) about its centre, so that the bank follows the vehicle's heading changes
+        ([]: the box is not wholly on the canvas)."""
+        x, y, w, h = self.box_at(xy)
+        if x < 0 or y < 0 or x + w > self.C or y + h > self.C:
+            return []
+        out = [grey[y:y + h, x:x + w].astype(np.float32)]
+        cx, cy = x + (w - 1) / 2, y + (h - 1) / 2
+        for a in angles:
+            R = cv2.getRotationMatrix2D((cx, cy), a, 1.0)
+            R[:, 2] -= (x, y)
+            out.append(cv2.warpAffine(grey, R, (w, h), flags=cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
+        return out
+
+    def restart_tracker(self, view: CanvasView) -> None:
+        """A new appearance tracker on ``view``, at the vehicle box around ``pos``."""
+        trk = self.make()
+        trk.init(view.rgb, self.box_at(self.pos))
+        self.trk = trk
+
+    def report(self, view: CanvasView, xy_can: NDArray[np.float64], status: UgvStatus, conf: float, reason: str,
+               meta: dict[str, Any]) -> UgvObservation:
+        """The observation of ``view``'s frame: ``xy_can`` (canvas px) and the box around it
+        mapped back to frame px (``meta["box_px"]`` = ``[x0, y0, x1, y1]``)."""
+        Minv = invert(view.M)
+        xy = apply_homography(Minv, xy_can[None])[0]
+        x, y, w, h = self.box_at(xy_can)
+        corners = apply_homography(Minv, np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]], float))
+        meta = {**meta, "box_px": [round(float(v), 2) for v in (*corners.min(0), *corners.max(0))]}
+        return UgvObservation(view.frame_id, xy, status, SOURCE, float(np.clip(conf, 0, 1)), reason, meta)
+
+    # ------------------------------------------------------------ the two verbs
+
+    def init(self, seed: UgvSeed, image: NDArray[np.uint8]) -> UgvObservation:
+        """Start on the seed frame ``image`` ((H, W, 3) RGB or (H, W) grey uint8): size the
+        vehicle (a point seed is segmented, :func:`estimate_box_wh`), centre the canvas on
+        it, take the seed templates and start the appearance tracker. Raises a
+        DataFormatError when the seed box has no texture to track."""
+        cfg = self.cfg
+        img0 = _rgb(image)
+        self.wh = wh = seed.box_wh_px or estimate_box_wh(img0, seed.xy_px, cfg.point_box_px)
+        self.k = float(np.clip(cfg.canvas_target_px / max(wh), 1.0, cfg.max_upsample))
+        self.bw, self.bh = max(int(round(wh[0] * self.k)), 6), max(int(round(wh[1] * self.k)), 6)
+        self.size = float(max(self.bw, self.bh))
+        self.A = self.canvas_from_seed(seed.xy_px)  # canvas <- seed frame px (a pure scale + shift)
+        self.H_seed_from_cur = np.eye(3)
+        M = compose(self.A, self.H_seed_from_cur)
+        can_rgb, valid = self.warp(img0, M)
+        view = CanvasView(seed.frame_id, M, can_rgb, _grey(can_rgb), valid, (img0.shape[1], img0.shape[0]))
+        self.pos = self.centre.copy()
+        self.seed_bank = self.templates_at(view.grey, self.pos, cfg.seed_angles_deg)
+        if not self.seed_bank or float(self.seed_bank[0].std()) < 1.0:
+            raise DataFormatError(f"frame {seed.frame_id}: the seed box at {np.round(seed.xy_px, 1).tolist()} has "
+                                  "no texture to track (check the seed position).")
+        self.recent.clear()
+        self.restart_tracker(view)
+        self.vel = np.zeros(2)
+        self.lost_for = 0
+        self.levels.clear()
+        self.history.clear()
+        self.history.append((img0, self.H_seed_from_cur.copy()))
+        return self.report(view, self.pos, UgvStatus.OK, 1.0, "",
+                           {"init": True, "seed": "box" if seed.box_wh_px else "point",
+                            "box_wh_px": [round(float(v), 2) for v in wh]})
+
+    def update(self, frame_id: str, image: NDArray[np.uint8], H_prev_from_cur: NDArray[np.float64]
+               ) -> UgvObservation:
+        """The next frame: ``image`` as in :meth:`init`, ``H_prev_from_cur`` (3, 3) mapping its
+        px into the previous frame's (finite; a cut chain is the caller's ``missing``).
+        Returns the frame's observation, ``ok`` or ``lost`` with the reason."""
+        if self.trk is None:
+            raise RuntimeError("UgvTracker.update() before init()")
+        self.H_seed_from_cur = compose(self.H_seed_from_cur, np.asarray(H_prev_from_cur, dtype=np.float64))
+        img = _rgb(image)
+        pred, recentred = self.predict()
+        view = self.to_canvas(frame_id, img)
+        pred_frame = apply_homography(invert(view.M), pred[None])[0]
+        fg, bg_grey = self.foreground(view)
+        self.history.append((img, self.H_seed_from_cur.copy()))
+        if recentred:  # the tracker's coordinates moved: it restarts at this frame's answer
+            trk_ok, trk_box = False, None
+        else:
+            trk_ok, trk_box = self.trk.update(view.rgb)
+        ev = self.evidence(view, pred, fg, bg_grey)
+        scored = self.rank(ev, self.candidates(ev, trk_ok, trk_box))
+        meta: dict[str, Any] = {"gate_canvas_px": round(ev.gate, 1), "lost_for": self.lost_for}
+        C = self.C
+        if not np.all(view.valid[int(np.clip(pred[1], 0, C - 1)), int(np.clip(pred[0], 0, C - 1))]) or \
+                not bool(inside_image(pred_frame, *view.frame_wh)):
+            return self.coast_outside(view, pred, pred_frame, meta)
+        if scored and scored[0][0] == 1.0:
+            return self.accept(view, ev, scored[0], meta, recentred)
+        return self.lose(view, pred, scored, meta, recentred)
+
+    # ------------------------------------------------------------ the phases of update
+
+    def predict(self) -> tuple[NDArray[np.float64], bool]:
+        """The constant-velocity prediction ``pos + vel`` (canvas px), and whether the canvas
+        was re-centred on it first: when it is more than ``recentre_frac`` of the canvas from
+        the centre, ``A`` and ``pos`` shift so that it is at the centre (a pure shift of the
+        ground frame)."""
+        pred = self.pos + self.vel
+        if float(np.max(np.abs(pred - self.centre))) > self.cfg.recentre_frac * self.C:
+            shift = self.centre - pred
+            self.A = compose(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]), self.A)
+            self.pos, pred = self.pos + shift, pred + shift
+            return pred, True
+        return pred, False
+
+    def to_canvas(self, frame_id: str, img: NDArray[np.uint8]) -> CanvasView:
+        """The (H, W, 3) RGB frame ``img`` on the canvas, through ``A`` and ``H_seed_from_cur``."""
+        M = compose(self.A, self.H_seed_from_cur)  # canvas <- current frame
+        can_rgb, valid = self.warp(img, M)
+        return CanvasView(frame_id, M, can_rgb, _grey(can_rgb), valid, (img.shape[1], img.shape[0]))
+
+    def foreground(self, view: CanvasView) -> tuple[NDArray[np.bool_] | None, NDArray[np.uint8] | None]:
+        """Motion-compensated change detection on ``view``: the background is the per-pixel
+        median of the earlier frames at ``background_lags`` warped onto this canvas; the
+        foreground is where ``view`` differs from it by more than ``fg_sigma`` robust noise
+        sigmas and ``fg_min_level`` grey levels. Returns ((C, C) bool foreground, (C, C)
+        grey background), None for either while there is too little history."""
+        cfg = self.cfg
+        lagged = [self.history[-lag] for lag in cfg.background_lags if lag <= len(self.history)]
+        if len(lagged) < 2:
+            return None, None
+        stack, vmask = [], view.valid.copy()
+        for im, Hs in lagged:
+            lag_can, v = self.warp(im, compose(self.A, Hs))
+            stack.append(lag_can.astype(np.int16))
+            vmask &= v
+        bg = np.median(np.stack(stack), axis=0)
+        bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
+        diff = np.abs(view.rgb.astype(np.float32) - bg).max(axis=2)
+        diff = cv2.GaussianBlur(diff.astype(np.float32), (3, 3), 0)
+        vals = diff[vmask]
+        if vals.size <= 100:
+            return None, bg_grey
+        noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
+        fg = (diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & vmask
+        return cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0, bg_grey
+
+    def evidence(self, view: CanvasView, pred: NDArray[np.float64], fg: NDArray[np.bool_] | None,
+                 bg_grey: NDArray[np.uint8] | None) -> _Evidence:
+        """The frame's evidence: the template bank, the search gate around ``pred`` (canvas px;
+        ``gate_sizes`` vehicle sizes, growing ``gate_growth_px`` per lost frame up to
+        ``max_gate_sizes``), whether the vehicle is moving, and the recent appearance level."""
+        cfg, size = self.cfg, self.size
+        bank = [*self.seed_bank, *(t for ts in self.recent for t in ts)]
+        gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * self.lost_for, cfg.max_gate_sizes * size)
+        moving = float(np.linalg.norm(self.vel)) > cfg.moving_canvas_px and self.lost_for <= cfg.coast_frames
+        level = float(np.median(self.levels)) if len(self.levels) >= 3 else 0.0
+        return _Evidence(cfg, view.grey, view.valid, fg, bg_grey, bank, self.seed_bank, pred, gate, self.bw, self.bh,
+                         moving=moving, lost_for=self.lost_for, level=level)
+
+    def candidates(self, ev: _Evidence, trk_ok: bool, trk_box: Any) -> list[_Candidate | None]:
+        """Candidate positions: the appearance tracker's box (when it reports one, ``(x, y,
+        w, h)`` canvas px), the moving blobs near the prediction, the best template match in
+        the gate (re-acquisition and a check on the tracker) and the prediction itself.
+        None: a candidate not fully on the canvas."""
+        cands: list[_Candidate | None] = []
+        if trk_ok and trk_box is not None:
+            tx, ty, tw, th = (float(v) for v in trk_box)
+            cands.append(ev.candidate(np.array([tx + (tw - 1) / 2, ty + (th - 1) / 2]), "tracker"))
+        for blob_xy in ev.blobs_near_prediction():
+            cands.append(ev.candidate(blob_xy, "motion", search=3))
+        cands.append(ev.candidate(ev.pred, "template", search=int(np.ceil(ev.gate))))
+        cands.append(ev.candidate(ev.pred, "prediction", search=0))
+        return cands
+
+    @staticmethod
+    def rank(ev: _Evidence, cands: list[_Candidate | None]) -> list[Scored]:
+        """The candidates verified (:meth:`_Evidence.verdict`) and sorted best first: verified
+        before rejected, then by confidence plus a small bonus per source, which prefers the
+        tracker and moving blobs on ties (they carry the most evidence)."""
+        scored: list[Scored] = []
+        for cand in cands:
+            if cand is None:
+                continue
+            conf, why = ev.verdict(cand)
+            scored.append((0.0 if why else 1.0, conf + _SOURCE_BONUS[cand.source], cand, conf, why))
+        scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
+        return scored
+
+    def accept(self, view: CanvasView, ev: _Evidence, best_scored: Scored, meta: dict[str, Any],
+               recentred: bool) -> UgvObservation:
+        """A verified winner: move there, update the velocity (only while tracking, not on
+        re-acquisition), re-initialise the appearance tracker unless it won, and add the
+        winner's templates to the bank when it verified well (:meth:`bank_worthy`)."""
+        cfg = self.cfg
+        _, _, best, conf, _ = best_scored
+        step = best.xy - self.pos
+        if self.lost_for == 0:
+            self.vel = (1 - cfg.velocity_gain) * self.vel + cfg.velocity_gain * step
+        self.pos = best.xy
+        meta.update({"winner": best.source, "appearance": round(best.appearance, 3),
+                     "foreground": None if best.motion is None else round(best.motion, 3)})
+        reacquired = self.lost_for > 0
+        self.lost_for = 0
+        if best.source != "tracker" or reacquired or recentred:
+            self.restart_tracker(view)
+        self.levels.append(best.appearance)
+        if self.bank_worthy(ev, best):
+            ts = self.templates_at(view.grey, self.pos, cfg.bank_angles_deg)
+            if ts:
+                self.recent.appendleft(ts)
+        if reacquired:
+            meta["reacquired"] = True
+        return self.report(view, self.pos, UgvStatus.OK, conf, "", meta)
+
+    def bank_worthy(self, ev: _Evidence, best: _Candidate) -> bool:
+        """Whether the winner's patch may join the template bank: a strong match (``bank_update``,
+        and near the recent level), with the seed too, and -- while the vehicle moves -- on
+        the centre of its moving blob, so that no template of the ground gets in."""
+        cfg = self.cfg
+        return bool(best.appearance >= max(cfg.bank_update, ev.level - cfg.appearance_drop / 2) and (
+            best.seed_appearance >= cfg.min_appearance) and (
+            best.motion is None or not ev.moving or (
+                best.motion >= cfg.min_motion and best.off_motion is not None
+                and best.off_motion <= 0.5 * cfg.max_off_motion * self.size)))
+
+    def coast(self, pred: NDArray[np.float64]) -> None:
+        """One more lost frame: the position coasts on the prediction; after ``coast_frames``
+        the velocity decays."""
+        self.lost_for += 1
+        if self.lost_for > self.cfg.coast_frames:
+            self.vel *= 0.8
+        self.pos = pred
+
+    def lose(self, view: CanvasView, pred: NDArray[np.float64], scored: list[Scored], meta: dict[str, Any],
+             recentred: bool) -> UgvObservation:
+        """No candidate verified: ``lost`` at the prediction, with the best candidate's reason."""
+        self.coast(pred)
+        why = scored[0][4] if scored else "no candidate inside the canvas"
+        meta["best_rejected"] = scored[0][2].source if scored else None
+        if recentred:
+            self.restart_tracker(view)
+        return self.report(view, self.pos, UgvStatus.LOST, scored[0][3] if scored else 0.0,
+                           f"{why}; position is the motion-compensated prediction", meta)
+
+    def coast_outside(self, view: CanvasView, pred: NDArray[np.float64], pred_frame: NDArray[np.float64],
+                      meta: dict[str, Any]) -> UgvObservation:
+        """The prediction (canvas px; ``pred_frame`` (2,) the same in frame px) is outside the
+        frame: ``lost``, coasting, whatever the candidates say."""
+        self.coast(pred)
+        return self.report(view, self.pos, UgvStatus.LOST, 0.0, "the predicted position is outside the frame "
+                           f"({np.round(pred_frame, 1).tolist()}); coasting", meta)
+
+
 def track_ugv(frame_ids: list[str], load: Callable[[str], NDArray[np.uint8]],
               H_prev_from_next: Callable[[str, str], NDArray[np.float64] | None], seed: UgvSeed,
               config: UgvTrackerConfig | None = None, *, tracker_factory: TrackerFactory | None = None
               ) -> dict[str, UgvObservation]:
     """The UGV's position in every frame from ``seed`` on (see the module docstring).
+
+    A :class:`UgvTracker` is initialised on the seed frame and updated frame by frame
+    until the registration chain is cut.
 
     Args:
         frame_ids: frames in time order; frames before the seed are ``missing``.
@@ -392,80 +750,13 @@ def track_ugv(frame_ids: list[str], load: Callable[[str], NDArray[np.uint8]],
         holds the box ``[x0, y0, x1, y1]`` (frame px), the NCC, the foreground share
         and which source won.
     """
-    cfg = config or UgvTrackerConfig()
-    make = tracker_factory or opencv_tracker(cfg.appearance)
+    tracker = UgvTracker(config, tracker_factory)
     if seed.frame_id not in frame_ids:
         raise DataFormatError(f"seed frame {seed.frame_id!r} is not among the {len(frame_ids)} frames.")
     start = frame_ids.index(seed.frame_id)
     out: dict[str, UgvObservation] = {f: missing(f, SOURCE, f"before the seed frame {seed.frame_id}")
                                       for f in frame_ids[:start]}
-    img0 = _rgb(load(seed.frame_id))
-    wh = seed.box_wh_px or estimate_box_wh(img0, seed.xy_px, cfg.point_box_px)
-    k = float(np.clip(cfg.canvas_target_px / max(wh), 1.0, cfg.max_upsample))
-    C = cfg.canvas_px
-    bw, bh = max(int(round(wh[0] * k)), 6), max(int(round(wh[1] * k)), 6)
-    size = float(max(bw, bh))
-    centre = np.array([(C - 1) / 2, (C - 1) / 2])
-
-    def canvas_from_seed(anchor_seed_xy: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.array([[k, 0, centre[0] - k * anchor_seed_xy[0]], [0, k, centre[1] - k * anchor_seed_xy[1]],
-                         [0, 0, 1.0]])
-
-    A = canvas_from_seed(seed.xy_px)  # canvas <- seed frame px (a pure scale + shift)
-    H_seed_from_cur = np.eye(3)
-
-    def warp(img: NDArray[np.uint8], M: NDArray[np.float64]) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-        can = cv2.warpPerspective(img, M, (C, C), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
-        valid = cv2.warpPerspective(np.full(img.shape[:2], 255, np.uint8), M, (C, C), flags=cv2.INTER_NEAREST)
-        return np.asarray(can, dtype=np.uint8), valid > 0
-
-    def box_at(xy: NDArray[np.float64]) -> tuple[int, int, int, int]:
-        return _box_at(xy, bw, bh)
-
-    def templates_at(grey: NDArray[np.uint8], xy: NDArray[np.float64], angles: tuple[float, ...]
-                     ) -> list[NDArray[np.float32]]:
-        """The box at ``xy``, and the same turned by each angle (degrees) about its centre,
-        so that the bank follows the vehicle's heading changes."""
-        x, y, w, h = box_at(xy)
-        if x < 0 or y < 0 or x + w > C or y + h > C:
-            return []
-        out = [grey[y:y + h, x:x + w].astype(np.float32)]
-        cx, cy = x + (w - 1) / 2, y + (h - 1) / 2
-        for a in angles:
-            R = cv2.getRotationMatrix2D((cx, cy), a, 1.0)
-            R[:, 2] -= (x, y)
-            out.append(cv2.warpAffine(grey, R, (w, h), flags=cv2.INTER_LINEAR,
-                                      borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
-        return out
-
-    can_rgb, valid = warp(img0, compose(A, H_seed_from_cur))
-    can_grey = _grey(can_rgb)
-    pos = centre.copy()
-    seed_bank = templates_at(can_grey, pos, cfg.seed_angles_deg)
-    if not seed_bank or float(seed_bank[0].std()) < 1.0:
-        raise DataFormatError(f"frame {seed.frame_id}: the seed box at {np.round(seed.xy_px, 1).tolist()} has no "
-                              "texture to track (check the seed position).")
-    recent: deque[list[NDArray[np.float32]]] = deque(maxlen=max(cfg.bank_size - 1, 1))
-    trk = make()
-    trk.init(can_rgb, box_at(pos))
-    vel = np.zeros(2)
-    lost_for = 0
-    levels: deque[float] = deque(maxlen=15)
-    history: deque[tuple[NDArray[np.uint8], NDArray[np.float64]]] = deque(maxlen=max(cfg.background_lags) + 1)
-    history.append((img0, H_seed_from_cur.copy()))
-
-    def report(fid: str, xy_can: NDArray[np.float64], M: NDArray[np.float64], status: UgvStatus, conf: float,
-               reason: str, meta: dict[str, Any]) -> UgvObservation:
-        Minv = invert(M)
-        xy = apply_homography(Minv, xy_can[None])[0]
-        x, y, w, h = box_at(xy_can)
-        corners = apply_homography(Minv, np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]], float))
-        meta = {**meta, "box_px": [round(float(v), 2) for v in (*corners.min(0), *corners.max(0))]}
-        return UgvObservation(fid, xy, status, SOURCE, float(np.clip(conf, 0, 1)), reason, meta)
-
-    out[seed.frame_id] = report(seed.frame_id, pos, compose(A, H_seed_from_cur), UgvStatus.OK, 1.0, "",
-                                {"init": True, "seed": "box" if seed.box_wh_px else "point",
-                                 "box_wh_px": [round(float(v), 2) for v in wh]})
+    out[seed.frame_id] = tracker.init(seed, load(seed.frame_id))
     prev = seed.frame_id
     cut = ""
     for fid in frame_ids[start + 1:]:
@@ -477,118 +768,6 @@ def track_ugv(frame_ids: list[str], load: Callable[[str], NDArray[np.uint8]],
             cut = f"registration chain cut between {prev} and {fid}; track ends"
             out[fid] = missing(fid, SOURCE, cut)
             continue
-        H_seed_from_cur = compose(H_seed_from_cur, np.asarray(H, dtype=np.float64))
-        img = _rgb(load(fid))
-        fh, fw = img.shape[:2]
-        pred = pos + vel
-        # re-centre the canvas on the prediction (a pure shift of the ground frame)
-        if float(np.max(np.abs(pred - centre))) > cfg.recentre_frac * C:
-            shift = centre - pred
-            A = compose(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]), A)
-            pos, pred = pos + shift, pred + shift
-            recentred = True
-        else:
-            recentred = False
-        M = compose(A, H_seed_from_cur)  # canvas <- current frame
-        can_rgb, valid = warp(img, M)
-        can_grey = _grey(can_rgb)
-        pred_frame = apply_homography(invert(M), pred[None])[0]
-        # background: per-pixel median of earlier frames on this canvas
-        fg: NDArray[np.bool_] | None = None
-        bg_grey: NDArray[np.uint8] | None = None
-        lagged = [history[-lag] for lag in cfg.background_lags if lag <= len(history)]
-        if len(lagged) >= 2:
-            stack, vmask = [], valid.copy()
-            for im, Hs in lagged:
-                lag_can, v = warp(im, compose(A, Hs))
-                stack.append(lag_can.astype(np.int16))
-                vmask &= v
-            bg = np.median(np.stack(stack), axis=0)
-            bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
-            diff = np.abs(can_rgb.astype(np.float32) - bg).max(axis=2)
-            diff = cv2.GaussianBlur(diff.astype(np.float32), (3, 3), 0)
-            vals = diff[vmask]
-            if vals.size > 100:
-                noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
-                fg = (diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & vmask
-                fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0
-        history.append((img, H_seed_from_cur.copy()))
-        if recentred:  # the tracker's coordinates moved: it restarts at this frame's answer
-            trk_ok, trk_box = False, None
-        else:
-            trk_ok, trk_box = trk.update(can_rgb)
-        bank = [*seed_bank, *(t for ts in recent for t in ts)]
-        gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * lost_for, cfg.max_gate_sizes * size)
-
-        ev = _Evidence(cfg, can_grey, valid, fg, bg_grey, bank, seed_bank, pred, gate, bw, bh,
-                       moving=float(np.linalg.norm(vel)) > cfg.moving_canvas_px and lost_for <= cfg.coast_frames,
-                       lost_for=lost_for, level=float(np.median(levels)) if len(levels) >= 3 else 0.0)
-        cands: list[_Candidate | None] = []
-        if trk_ok and trk_box is not None:
-            tx, ty, tw, th = (float(v) for v in trk_box)
-            cands.append(ev.candidate(np.array([tx + (tw - 1) / 2, ty + (th - 1) / 2]), "tracker"))
-        for blob_xy in ev.blobs_near_prediction():
-            cands.append(ev.candidate(blob_xy, "motion", search=3))
-        # template search over the gate (re-acquisition and a check on the tracker)
-        cands.append(ev.candidate(pred, "template", search=int(np.ceil(gate))))
-        cands.append(ev.candidate(pred, "prediction", search=0))
-        moving = ev.moving
-        scored: list[tuple[float, float, _Candidate, float, str]] = []
-        for cand in cands:
-            if cand is None:
-                continue
-            conf, why = ev.verdict(cand)
-            # prefer the tracker and moving blobs on ties: they carry the most evidence
-            bonus = {"tracker": 0.03, "motion": 0.02, "template": 0.0, "prediction": -0.05}[cand.source]
-            scored.append((0.0 if why else 1.0, conf + bonus, cand, conf, why))
-        scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
-        meta: dict[str, Any] = {"gate_canvas_px": round(gate, 1), "lost_for": lost_for}
-        if not np.all(valid[int(np.clip(pred[1], 0, C - 1)), int(np.clip(pred[0], 0, C - 1))]) or \
-                not bool(inside_image(pred_frame, fw, fh)):
-            lost_for += 1
-            if lost_for > cfg.coast_frames:
-                vel *= 0.8
-            pos = pred
-            out[fid] = report(fid, pos, M, UgvStatus.LOST, 0.0, "the predicted position is outside the frame "
-                              f"({np.round(pred_frame, 1).tolist()}); coasting", meta)
-            prev = fid
-            continue
-        if scored and scored[0][0] == 1.0:
-            _, _, best, conf, _ = scored[0]
-            step = best.xy - pos
-            if lost_for == 0:
-                vel = (1 - cfg.velocity_gain) * vel + cfg.velocity_gain * step
-            pos = best.xy
-            meta.update({"winner": best.source, "appearance": round(best.appearance, 3),
-                         "foreground": None if best.motion is None else round(best.motion, 3)})
-            reacquired = lost_for > 0
-            lost_for = 0
-            if best.source != "tracker" or reacquired or recentred:
-                trk = make()
-                trk.init(can_rgb, box_at(pos))
-            levels.append(best.appearance)
-            if best.appearance >= max(cfg.bank_update, ev.level - cfg.appearance_drop / 2) and (
-                    best.seed_appearance >= cfg.min_appearance) and (
-                    best.motion is None or not moving or (
-                    best.motion >= cfg.min_motion and best.off_motion is not None
-                    and best.off_motion <= 0.5 * cfg.max_off_motion * size)):
-                ts = templates_at(can_grey, pos, cfg.bank_angles_deg)
-                if ts:
-                    recent.appendleft(ts)
-            if reacquired:
-                meta["reacquired"] = True
-            out[fid] = report(fid, pos, M, UgvStatus.OK, conf, "", meta)
-        else:
-            lost_for += 1
-            if lost_for > cfg.coast_frames:
-                vel *= 0.8
-            pos = pred
-            why = scored[0][4] if scored else "no candidate inside the canvas"
-            meta["best_rejected"] = scored[0][2].source if scored else None
-            if recentred:
-                trk = make()
-                trk.init(can_rgb, box_at(pos))
-            out[fid] = report(fid, pos, M, UgvStatus.LOST, scored[0][3] if scored else 0.0,
-                              f"{why}; position is the motion-compensated prediction", meta)
+        out[fid] = tracker.update(fid, load(fid), H)
         prev = fid
     return out

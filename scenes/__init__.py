@@ -1,7 +1,7 @@
 """Data model and dataset I/O shared by every stage of udav-toolkit.
 
 Everything in the toolkit imports from here; nothing here imports from the other
-packages (see DESIGN.md, "Imports flow one way").
+packages (see docs/ARCHITECTURE.md, "Layers").
 """
 
 from scenes.classes import ClassMap

@@ -1,6 +1,6 @@
 """The one place that converts between pixel coordinates and array indices.
 
-Convention (DESIGN.md): image coordinates are float pixels ``xy_px`` in the full UAV
+Convention (docs/ARCHITECTURE.md, "Coordinates"): image coordinates are float pixels ``xy_px`` in the full UAV
 frame, x to the right, y down, the centre of the top-left pixel at (0, 0). Array
 indices are ``rc`` = (row, col). Hence ``row = y`` and ``col = x``.
 """

@@ -1,4 +1,4 @@
-"""A real flight on disk: reader, writer and the adapter seam (DESIGN.md, "A flight on disk").
+"""A real flight on disk: the reader and the adapter seam (its writer is :mod:`ingest.writer`).
 
 Layout::
 
@@ -24,7 +24,7 @@ Adapters: a dataset whose raw layout differs (GA3T's original release is not pub
 here) plugs in a function ``fn(root: Path) -> FlightData`` with
 :func:`register_adapter` and is then read with ``read_flight(root, adapter="name")``.
 An adapter may either build a :class:`FlightData` directly or convert the raw files
-into this layout with :func:`write_flight` and return ``read_flight(converted)``.
+into this layout with :func:`ingest.writer.write_flight` and return ``read_flight(converted)``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,6 @@ import difflib
 import json
 import math
 import os
-import shutil
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,8 +45,8 @@ from numpy.typing import NDArray
 
 from scenes.errors import DataFormatError, MissingFileError
 from scenes.frames import SPLITS, Frame, PlanningQuery, Sequence, make_query_id
-from scenes.io import atomic_write_text, read_json, write_json
-from scenes.pathguides import ENDPOINT_TOL_PX, PathGuide, read_pathguides, write_pathguides
+from scenes.io import read_json
+from scenes.pathguides import ENDPOINT_TOL_PX, PathGuide, read_pathguides
 from scenes.records import ReferenceRecord
 
 FRAMES_REQUIRED = ("frame_id", "file", "timestamp_s")
@@ -117,7 +116,7 @@ class FlightData:
         return out
 
     def references(self) -> list[ReferenceRecord]:
-        """The PathGuides as ``kind="pathguide"`` reference records (DESIGN.md JSONL contract)."""
+        """The PathGuides as ``kind="pathguide"`` reference records (docs/ARCHITECTURE.md, "Records")."""
         return [ReferenceRecord(q.query_id, self.name, q.frame_id, "pathguide",
                                 np.asarray(q.reference.xy_px)) for q in self.queries()
                 if q.reference is not None]
@@ -369,83 +368,6 @@ def read_ugv_csv(path: str | Path, known_frames: Iterable[str] | None = None
         xy[fid] = arr
         src[fid] = row.get("source", "")
     return xy, src
-
-
-# ---------------------------------------------------------------- writer
-
-def _fmt(v: float | None) -> str:
-    return "" if v is None else repr(float(v))
-
-
-def _relative_in(path: Path, folder: Path) -> Path | None:
-    """``path`` relative to ``folder`` when it lies inside it, as written (a link in ``folder``
-    to another disk counts as inside) or once both are resolved; else None."""
-    lexical = Path(os.path.normpath(os.path.abspath(path)))
-    for a, b in ((lexical, Path(os.path.abspath(folder))), (path.resolve(), folder.resolve())):
-        if a.is_relative_to(b):
-            return a.relative_to(b)
-    return None
-
-
-def write_flight(root: str | Path, name: str, frames: Iterable[Frame], *,
-                 gsd_m: float | None = None, camera: Mapping[str, Any] | None = None,
-                 pathguides: Mapping[str, Iterable[PathGuide]] | Iterable[PathGuide] | None = None,
-                 ugv_xy: Mapping[str, Any] | None = None,
-                 ugv_source: str | Mapping[str, str] = "",
-                 extra_meta: Mapping[str, Any] | None = None) -> Path:
-    """Write a flight folder in the native layout and return ``root``.
-
-    Frame images already inside ``root/frames/`` are referenced in place; others are
-    copied there. LabelMe files are not written here: put them in ``root/labels``
-    (e.g. with ``scenes.labelme``). Every file is written atomically; the result
-    reads back with :func:`read_flight`.
-    """
-    root = Path(root)
-    frames_dir = root / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
-    frames = list(frames)
-    if not frames:
-        raise DataFormatError(f"flight {name!r}: no frames to write.")
-    Sequence(name, tuple(frames), root)  # validates unique ids
-    meta: dict[str, Any] = {**(extra_meta or {}), "name": name}
-    if gsd_m is not None:
-        meta["gsd_m"] = float(gsd_m)
-    if camera:
-        meta["camera"] = dict(camera)
-    write_json(root / "flight.json", meta)
-
-    optional = [c for c in FRAMES_OPTIONAL if any(getattr(f, c) is not None for f in frames)]
-    lines = [",".join([*FRAMES_REQUIRED, *optional])]
-    for f in frames:
-        src = Path(f.path)
-        rel = _relative_in(src, frames_dir)
-        if rel is None:
-            dst = frames_dir / src.name
-            if not src.is_file():
-                raise MissingFileError(src, f"image of frame {f.frame_id!r}") from None
-            shutil.copy2(src, dst)
-            rel = Path(src.name)
-        cells = [f.frame_id, rel.as_posix(), repr(float(f.timestamp_s))]
-        cells += [_fmt(getattr(f, c)) for c in optional]
-        lines.append(",".join(cells))
-    atomic_write_text(root / "frames.csv", "\n".join(lines) + "\n")
-
-    if pathguides is not None:
-        write_pathguides(root / "pathguides.json", pathguides)
-    if ugv_xy is not None:
-        write_ugv_csv(root / "ugv.csv", ugv_xy, ugv_source)
-    return root
-
-
-def write_ugv_csv(path: str | Path, ugv_xy: Mapping[str, Any],
-                  ugv_source: str | Mapping[str, str] = "") -> Path:
-    """Write ``ugv.csv`` atomically: frame id -> (2,) x/y px, in ``ugv_xy``'s order."""
-    rows = ["frame_id,x_px,y_px,source"]
-    for fid, xy in ugv_xy.items():
-        arr = np.asarray(xy, dtype=np.float64).reshape(2)
-        s = ugv_source if isinstance(ugv_source, str) else ugv_source.get(fid, "")
-        rows.append(f"{fid},{float(arr[0])!r},{float(arr[1])!r},{s}")
-    return atomic_write_text(path, "\n".join(rows) + "\n")
 
 
 # ---------------------------------------------------------------- queries from a PathGuides file

@@ -90,7 +90,7 @@ class Sequence:
 
 
 def make_query_id(flight: str, frame_id: str, index: int) -> str:
-    """``<flight>/<frame_id>/<pathguide index>`` (DESIGN.md)."""
+    """``<flight>/<frame_id>/<pathguide index>`` (docs/ARCHITECTURE.md)."""
     return f"{flight}/{frame_id}/{index}"
 
 

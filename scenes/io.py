@@ -14,7 +14,7 @@ import os
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -215,3 +215,34 @@ def file_hash(path: str | Path, length: int = 16) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()[:length]
+
+
+Kind = Literal["dir", "file"]
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_output(path: str | Path, kind: Kind, *, what: str = "output") -> None:
+    """Refuse an output path that cannot be written as ``kind``, in one line."""
+    path = Path(path)
+    if kind == "dir" and path.exists() and not path.is_dir():
+        raise DataFormatError(f"is a file, but the {what} (a folder) is to be written here.", path=path,
+                              fix="choose a folder path, or move the file away")
+    if kind == "file" and path.is_dir():
+        raise DataFormatError(f"is a folder, but the {what} (a file) is to be written here.", path=path,
+                              fix=f"give a file name, e.g. {path / 'predictions.jsonl'}")
+    base = _nearest_existing(path if kind == "dir" else path.parent)
+    if base.exists() and not base.is_dir():
+        raise DataFormatError(f"cannot create {path}: {base} is a file.", path=base,
+                              fix="choose an output whose folders are folders")
+    if base.is_dir() and not os.access(base, os.W_OK | os.X_OK):
+        raise DataFormatError(f"folder {base} is not writable, so the {what} cannot be written.",
+                              path=path, fix="choose a writable output or fix the folder's permissions")
+    if kind == "file" and path.is_file() and not os.access(path, os.W_OK):
+        raise DataFormatError(f"the {what} is read-only.", path=path,
+                              fix="fix its permissions or choose another output")

@@ -1,5 +1,7 @@
 """Method names: the one place that formats and parses the ``method`` of a prediction record.
 
+Their display labels are made by :mod:`eval.labels`.
+
 Every prediction file, table row, figure and tau sweep names its planner by a string
 such as ``astar_medoid_k5``. Those strings are built here and taken apart here, never
 by slicing elsewhere. The grammar::
@@ -42,8 +44,6 @@ _FAMILY_RE = re.compile(rf"^{_FAMILY}$")
 _NAME_RE = re.compile(rf"^(?P<family>{_FAMILY})(?:_(?P<det>det)|_medoid_k(?P<k>[1-9][0-9]*)"
                       rf"|_udav_tau(?P<tau>[0-9]+\.[0-9]{{2}}))?$")
 
-#: Display names of the families the toolkit ships (others are shown as written).
-FAMILY_LABELS = {GRID_ASTAR: "Classical", "qwen": "Qwen"}
 _KIND_ORDER = {MethodKind.HUMAN: 0, MethodKind.PLAN: 1, MethodKind.DET: 2, MethodKind.MEDOID: 3,
                MethodKind.UDAV: 4}
 
@@ -128,22 +128,6 @@ class Method:
             return f"{self.family}_medoid_k{self.k}"
         return f"{self.family}_udav_tau{self.tau:.2f}"
 
-    @property
-    def label(self) -> str:
-        """The row label of tables and figure legends."""
-        fam = FAMILY_LABELS.get(self.family, self.family)
-        if self.kind is MethodKind.HUMAN:
-            return "Human (PathGuide 1)"
-        if self.kind is MethodKind.PLAN:
-            return "SegFormer + A*" if self.family == GRID_ASTAR else fam
-        if self.kind is MethodKind.DET:
-            return f"{fam} (deterministic)"
-        if self.kind is MethodKind.MEDOID:
-            return f"{fam} medoid (K={self.k})"
-        if self.family == GRID_ASTAR:
-            return f"Classical UDAV (τ={self.tau:g})"
-        return f"{'UDAV' if self.family == 'qwen' else fam + ' UDAV'} (τ={self.tau:g})"
-
     def sort_key(self) -> tuple[int, int, str, int, int, float]:
         """Row order: human, single planners, then per family (classical first) det, medoid
         by K, UDAV by tau."""
@@ -170,15 +154,6 @@ def ordered(names: set[str] | list[str]) -> list[str]:
     known = [(m.sort_key(), n) for n in names if (m := try_parse(n)) is not None]
     unknown = sorted(n for n in names if try_parse(n) is None)
     return [n for _, n in sorted(known)] + unknown
-
-
-def labels(names: set[str] | list[str]) -> dict[str, str]:
-    """name -> display label, in row order (names outside the grammar keep their own name)."""
-    out: dict[str, str] = {}
-    for n in ordered(names):
-        m = try_parse(n)
-        out[n] = n if m is None else m.label
-    return out
 
 
 def udav_sweep(names: set[str] | list[str], family: str) -> dict[float, str]:

@@ -1,4 +1,4 @@
-"""PathGuides: the human start-target trajectories of a flight (DESIGN.md).
+"""PathGuides: the human start-target trajectories of a flight (docs/ARCHITECTURE.md).
 
 File format (``pathguides.json``)::
 

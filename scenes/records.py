@@ -1,4 +1,4 @@
-"""Prediction and reference records: the JSONL contract between stages (DESIGN.md).
+"""Prediction and reference records: the JSONL contract between stages (docs/ARCHITECTURE.md, "Records").
 
 References: one line per query and kind::
 
@@ -175,10 +175,6 @@ class PredictionRecord:
                    obj.get("latency_s"), dict(obj.get("producer") or {}), extra)
 
 
-#: Where a run keeps its references (``udav run`` layout), relative to the run folder.
-RUN_REFERENCES = ("split/references_pathguide.jsonl", "tracks/references_executed.jsonl")
-
-
 def _refuse_folder(path: Path, what: str, candidates: list[Path], example: str) -> None:
     """``path`` is a folder given where a JSONL file is expected: say so, naming the files
     among ``candidates`` (or ``example``) to pass instead."""
@@ -192,9 +188,9 @@ def read_references(path: str | Path, kind: str | None = None) -> list[Reference
     """Read a references JSONL; duplicated (query_id, kind) pairs are an error."""
     path = Path(path)
     if path.is_dir():
-        _refuse_folder(path, "references",
-                       [*(path / r for r in RUN_REFERENCES), *sorted(path.glob("references*.jsonl"))],
-                       " or ".join(f"<run>/{r}" for r in RUN_REFERENCES))
+        _refuse_folder(path, "references", [*sorted(path.glob("*/references*.jsonl")),
+                                            *sorted(path.glob("references*.jsonl"))],
+                       "<run>/split/references_pathguide.jsonl or <run>/tracks/references_executed.jsonl")
     out: list[ReferenceRecord] = []
     seen: dict[tuple[str, str], int] = {}
     for line, obj in iter_jsonl(path, "references file"):
@@ -235,5 +231,5 @@ def write_references(path: str | Path, records: Iterable[ReferenceRecord]) -> Pa
 
 def write_predictions(path: str | Path, records: Iterable[PredictionRecord]) -> Path:
     """Write a whole predictions file at once (fixtures, exports). Planners that resume write
-    through :class:`scenes.predlog.PredictionLog` instead."""
+    through :class:`planning.log.PredictionLog` instead."""
     return write_jsonl(path, (r.to_json() for r in records))

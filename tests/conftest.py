@@ -8,12 +8,24 @@ read-only by convention: a test that modifies files must copy the folder first
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `make test` runs two xdist workers on two cores: one thread each beats two workers each
+    # oversubscribing both cores with torch/OpenMP/OpenCV/numba threads (children inherit it).
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[_var] = "1"
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
 from scenes.flight import FlightData, read_flight
-from scenes.synthetic import SyntheticConfig, generate_flight
+from synthetic import SyntheticConfig, generate_flight
 from tests.tiny_qwen import tiny_qwen_dir  # noqa: F401  (session fixture: tiny offline Qwen2.5-VL)
 
 #: The configuration behind ``sample_flight`` (24 frames of 480x270, 4 planning frames).

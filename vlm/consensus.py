@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from scenes.sampling import UncertainRegion
+from planning.protocol import UncertainRegion
 
 #: chi^2 quantile with 2 degrees of freedom at 0.95 (= scipy.stats.chi2.ppf(0.95, 2) = -2 ln 0.05).
 CHI2_2_095 = 5.991464547107979

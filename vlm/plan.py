@@ -44,7 +44,7 @@ from vlm.backends import make_backend
 from vlm.backends.openai_backend import OpenAIConfig
 from vlm.backends.transformers_backend import TransformersConfig
 from vlm.cache import ResponseCache
-from vlm.runner import PlanSummary, plan_queries
+from vlm.runner import PlanSummary, UdavPlanner, plan_queries
 from vlm.sampler import ADAPTER_DEFAULTS, SamplerConfig, VlmSampler
 from vlm.udav import Mode, UdavConfig
 
@@ -184,15 +184,14 @@ def plan_vlm_models(cfg: PlanVlmConfig, names: list[str], queries: list[Planning
             for n, c in configs.items()}
 
 
-def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, *,
-             mode: Mode = "udav", k: int | None = None, taus: tuple[float, ...] | None = None,
-             progress: bool = True, drop_unlisted: bool = False, tag: str | None = None) -> PlanSummary:
-    """Run the VLM planner over ``queries`` and append records to ``out`` (resumable).
-
-    ``k`` / ``taus`` override the config. A manifest ``<out>.manifest.json`` (with a
-    ``tag``: ``<out>.<tag>.manifest.json``) records the resolved config, model ids, the
-    model adapter and versions.
-    """
+def vlm_planner(cfg: PlanVlmConfig, out: str | Path, *, mode: Mode = "udav", k: int | None = None,
+                taus: tuple[float, ...] | None = None, tag: str | None = None,
+                n_queries: int = 0) -> UdavPlanner:
+    """The UDAV runner of ``cfg`` in ``mode`` for the predictions log ``out``: builds the
+    backend and sampler (response cache ``<out>.cache.jsonl`` unless the config names one)
+    and writes the manifest ``<out>.manifest.json`` (with a ``tag``:
+    ``<out>.<tag>.manifest.json``: resolved config, model ids, model adapter, versions).
+    ``k`` / ``taus`` override the config."""
     from scenes.manifest import build_manifest
 
     out = Path(out)
@@ -211,11 +210,20 @@ def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, 
                                          "adapter": sampler.backend.adapter_hash or "",
                                          "model_adapter": f"{sampler.adapter.name}@{sampler.adapter.version}"},
                               extra={"mode": mode, "sampler_settings_hash": sampler.settings_hash,
-                                     "n_queries": len(queries), "method_family": sampler.name})
+                                     "n_queries": n_queries, "method_family": sampler.name})
     if manifest_path.is_file():
         old = read_json(manifest_path, "run manifest")
         if old.get("sampler_settings_hash") not in (None, sampler.settings_hash):
             manifest["previous_sampler_settings_hash"] = old["sampler_settings_hash"]
     write_json(manifest_path, manifest)
-    return plan_queries(sampler, queries, out, mode=mode, cfg=cfg.udav, progress=progress,
+    return UdavPlanner(sampler, mode, cfg.udav)
+
+
+def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, *,
+             mode: Mode = "udav", k: int | None = None, taus: tuple[float, ...] | None = None,
+             progress: bool = True, drop_unlisted: bool = False, tag: str | None = None) -> PlanSummary:
+    """Run the VLM planner over ``queries`` and append records to ``out`` (resumable); see
+    :func:`vlm_planner` for the manifest and the overrides."""
+    planner = vlm_planner(cfg, out, mode=mode, k=k, taus=taus, tag=tag, n_queries=len(queries))
+    return plan_queries(planner.sampler, queries, out, mode=mode, cfg=planner.cfg, progress=progress,
                         drop_unlisted=drop_unlisted)

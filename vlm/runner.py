@@ -1,43 +1,49 @@
 """Prediction records of UDAV outcomes and resumable planning of many queries.
 
-One JSONL line per query and method (DESIGN.md; names from :mod:`scenes.methods`):
+One JSONL line per query and method (names from :mod:`scenes.methods`):
 ``<family>_det`` (deterministic), ``<family>_medoid_k<K>`` (K-sample medoid) and
 ``<family>_udav_tau<tau>`` (UDAV at each swept tau), the family being the sampler's
 ``name``. Each record keeps all samples, u, u_max, the region, the decision, the
 reconsidered samples, latencies and tokens. Its producer hash combines the sampler's
 required ``fingerprint(query)`` (model, adapter, prompt, sampler settings, the digest of
 what it reads) with the UDAV settings that change that method's result (K, K_ref, seed,
-N, tau, the region's tau). Records go through :class:`scenes.predlog.PredictionLog`: a
+N, tau, the region's tau). Records go through :func:`planning.log.plan_into_log`: a
 rerun keeps the current records, drops stale ones and redoes them, never mixing both.
 """
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
+from planning.log import PredictionLog, plan_into_log
+from planning.protocol import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.errors import ConfigError
 from scenes.frames import PlanningQuery
 from scenes.io import stable_hash
 from scenes.methods import Method, MethodKind
-from scenes.predlog import PredictionLog
 from scenes.records import PredictionRecord, Status
-from scenes.sampling import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.trajectory import resample_polyline
-from vlm.udav import MODES, Consensus, Mode, UdavConfig, UdavOutcome, final_for_tau, run_udav_batch
+from vlm.udav import (
+    Consensus,
+    Mode,
+    UdavConfig,
+    UdavOutcome,
+    VlmMode,
+    final_for_tau,
+    run_udav_batch,
+)
 
 
 def method_names(family: str, cfg: UdavConfig) -> dict[str, Any]:
     """Method strings of the records, e.g. qwen_det, qwen_medoid_k5, qwen_udav_tau0.60."""
-    return {"deterministic": str(Method.det(family)),
-            "medoid": str(Method.medoid(family, cfg.k)),
-            "udav": {tau: str(Method.udav(family, tau)) for tau in cfg.taus}}
+    return {VlmMode.DETERMINISTIC: str(Method.det(family)),
+            VlmMode.MEDOID: str(Method.medoid(family, cfg.k)),
+            VlmMode.UDAV: {tau: str(Method.udav(family, tau)) for tau in cfg.taus}}
 
 
 def _batch_json(c: Consensus) -> dict[str, Any]:
@@ -152,36 +158,38 @@ def records_for(mode: Mode, sampler: TrajectorySampler, cfg: UdavConfig,
                 queries: Sequence[PlanningQuery]) -> list[list[PredictionRecord]]:
     """Prediction records per query for one mode (a batch of queries, one pass)."""
     names = method_names(sampler.name, cfg)
-    if mode == "deterministic":
+    mode = VlmMode.of(mode)
+    if mode is VlmMode.DETERMINISTIC:
         greedy = getattr(sampler, "greedy", None)
         if not callable(greedy):
             raise ConfigError(f"sampler {sampler.name!r} has no deterministic (greedy) mode.",
                               key="mode", fix="use --mode medoid or udav")
-        return [[deterministic_record(q, greedy(q), sampler, cfg, names["deterministic"])]
+        return [[deterministic_record(q, greedy(q), sampler, cfg, names[VlmMode.DETERMINISTIC])]
                 for q in queries]
-    outs = run_udav_batch(sampler, queries, cfg, reconsider=(mode == "udav"))
+    outs = run_udav_batch(sampler, queries, cfg, reconsider=mode is VlmMode.UDAV)
     result = []
     for out in outs:
-        recs = [medoid_record(out, sampler, cfg, names["medoid"])]
-        if mode == "udav":
-            recs += [udav_record(out, sampler, cfg, tau, names["udav"][tau]) for tau in cfg.taus]
+        recs = [medoid_record(out, sampler, cfg, names[VlmMode.MEDOID])]
+        if mode is VlmMode.UDAV:
+            recs += [udav_record(out, sampler, cfg, tau, names[VlmMode.UDAV][tau]) for tau in cfg.taus]
         result.append(recs)
     return result
 
 
 def expected_methods(mode: Mode, family: str, cfg: UdavConfig) -> list[str]:
     names = method_names(family, cfg)
-    if mode == "deterministic":
-        return [names["deterministic"]]
-    if mode == "medoid":
-        return [names["medoid"]]
-    return [names["medoid"], *names["udav"].values()]
+    mode = VlmMode.of(mode)
+    if mode is VlmMode.DETERMINISTIC:
+        return [names[VlmMode.DETERMINISTIC]]
+    if mode is VlmMode.MEDOID:
+        return [names[VlmMode.MEDOID]]
+    return [names[VlmMode.MEDOID], *names[VlmMode.UDAV].values()]
 
 
 def expected_producers(sampler: TrajectorySampler, queries: Sequence[PlanningQuery], mode: Mode,
                        cfg: UdavConfig) -> dict[tuple[str, str], str]:
     """(query_id, method) -> the producer hash its record must carry now."""
-    taus = {m: t for t, m in method_names(sampler.name, cfg)["udav"].items()}
+    taus = {m: t for t, m in method_names(sampler.name, cfg)[VlmMode.UDAV].items()}
     want = expected_methods(mode, sampler.name, cfg)
     return {(q.query_id, m): _producer(sampler, cfg, m, q, taus.get(m))["hash"]
             for q in queries for m in want}
@@ -204,6 +212,23 @@ class PlanSummary:
     log: dict[str, Any] = field(default_factory=dict)
 
 
+class UdavPlanner:
+    """One mode of the UDAV runner over ``sampler``, as a :class:`planning.log.BatchPlanner`:
+    the records it owes per query (deterministic; medoid; medoid and UDAV at every tau) with
+    their producer hashes, planned ``cfg.batch_size`` queries at a time."""
+
+    def __init__(self, sampler: TrajectorySampler, mode: Mode, cfg: UdavConfig) -> None:
+        self.sampler, self.mode, self.cfg = sampler, VlmMode.of(mode), cfg
+        self.name = f"plan {sampler.name} ({mode})"
+        self.batch_size: int | None = cfg.batch_size
+
+    def expected(self, queries: Sequence[PlanningQuery]) -> dict[tuple[str, str], str]:
+        return expected_producers(self.sampler, queries, self.mode, self.cfg)
+
+    def plan_batch(self, queries: Sequence[PlanningQuery]) -> list[PredictionRecord]:
+        return [rec for recs in records_for(self.mode, self.sampler, self.cfg, queries) for rec in recs]
+
+
 def plan_queries(sampler: TrajectorySampler, queries: Iterable[PlanningQuery], out_path: str | Path,
                  *, mode: Mode = "udav", cfg: UdavConfig | None = None, progress: bool = True,
                  drop_unlisted: bool = False, on_batch: Callable[[int], None] | None = None) -> PlanSummary:
@@ -215,36 +240,13 @@ def plan_queries(sampler: TrajectorySampler, queries: Iterable[PlanningQuery], o
     records). A killed run loses at most the batch in flight (and the response cache makes
     redoing it free of model calls). Status counts cover every wanted record.
     """
-    if mode not in MODES:
-        raise ConfigError(f"mode {mode!r} is not one of {list(MODES)}.", key="mode")
     cfg = cfg or UdavConfig()
+    planner = UdavPlanner(sampler, mode, cfg)
     out_path = Path(out_path)
     qs = list(queries)
-    want = expected_methods(mode, sampler.name, cfg)
-    counts: dict[str, Counter[str]] = {m: Counter() for m in want}
-    recon: Counter[str] = Counter()
-    n_rec = 0
     with PredictionLog(out_path) as log:
-        expected = expected_producers(sampler, qs, mode, cfg)
-        stats = log.reconcile(expected, drop_unlisted=drop_unlisted)
-        todo = [q for q in qs if any((q.query_id, m) not in log for m in want)]
-        bar = tqdm(total=len(todo), desc=f"plan {sampler.name} ({mode})", unit="query",
-                   disable=not progress)
-        for start in range(0, len(todo), cfg.batch_size):
-            chunk = todo[start:start + cfg.batch_size]
-            new = [rec for recs in records_for(mode, sampler, cfg, chunk) for rec in recs
-                   if (rec.query_id, rec.method) not in log]
-            n_rec += log.append(new)
-            bar.update(len(chunk))
-            if on_batch is not None:
-                on_batch(start + len(chunk))
-        bar.close()
-        for key in expected:
-            rec = log.get(key)
-            assert rec is not None, key
-            counts[rec.method][str(rec.status)] += 1
-            if rec.extra.get("reconsidered"):
-                recon[rec.method] += 1
-        log.compact(list(expected))
-    return PlanSummary(out_path, len(qs), len(qs) - len(todo), n_rec,
-                       {m: dict(c) for m, c in counts.items()}, dict(recon), stats.stale, stats.as_dict())
+        res = plan_into_log(planner, qs, log, drop_unlisted=drop_unlisted, progress=progress,
+                            on_batch=on_batch)
+    counts = {m: res.status_counts.get(m, {}) for m in expected_methods(mode, sampler.name, cfg)}
+    return PlanSummary(out_path, res.n_queries, res.n_skipped, res.n_planned, counts,
+                       res.reconsidered, res.n_stale, res.stats.as_dict())

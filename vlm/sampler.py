@@ -1,4 +1,4 @@
-"""The VLM as a :class:`scenes.sampling.TrajectorySampler`: prompt, call, parse, map back.
+"""The VLM as a :class:`planning.protocol.TrajectorySampler`: prompt, call, parse, map back.
 
 :class:`VlmSampler` renders Prompt 1 / Prompt 2 with every coordinate in the model's
 answer convention, prepares I1 (full frame), I2 (corridor crop) and optionally I3
@@ -19,12 +19,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planning.protocol import SampleAttempt, SampleBatch, UncertainRegion
 from scenes.errors import BackendError, DataFormatError
 from scenes.frames import PlanningQuery
 from scenes.images import read_rgb
 from scenes.io import file_hash, stable_hash
 from scenes.methods import check_family
-from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 from vlm.adapters import DEFAULT_ADAPTER, ModelAdapter, Qwen25VL, get_adapter
 from vlm.backends import Backend, GenerationRequest, GenerationResult, SamplingParams
 from vlm.cache import ResponseCache, cache_key

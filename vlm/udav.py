@@ -1,4 +1,4 @@
-"""The UDAV controller over any :class:`scenes.sampling.TrajectorySampler`.
+"""The UDAV controller over any :class:`planning.protocol.TrajectorySampler`.
 
 Per query (paper, Method):
 
@@ -27,21 +27,44 @@ import dataclasses
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from planning.protocol import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.errors import ConfigError
 from scenes.frames import PlanningQuery
 from scenes.io import stable_hash
 from scenes.records import Status
-from scenes.sampling import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.trajectory import resample_polyline
 from vlm.consensus import medoid_index, normalized_uncertainty, peak_region
 
-Mode = Literal["deterministic", "medoid", "udav"]
-MODES: tuple[str, ...] = ("deterministic", "medoid", "udav")
+
+class VlmMode(StrEnum):
+    """How a planner answers a query: one greedy answer (``DETERMINISTIC``), the medoid of K
+    samples (``MEDOID``, Eq. initial_medoid), or the medoid with reconsideration of the
+    uncertain queries at every swept tau (``UDAV``, Eq. selective_replanning; its records
+    include the medoid's)."""
+
+    DETERMINISTIC = "deterministic"
+    MEDOID = "medoid"
+    UDAV = "udav"
+
+    @classmethod
+    def of(cls, value: str) -> VlmMode:
+        """``value`` as a mode; a one-line ConfigError naming the choices otherwise."""
+        try:
+            return cls(value)
+        except ValueError:
+            raise ConfigError(f"mode {value!r} is not one of {list(MODES)}.", key="mode",
+                              fix=f"use {', '.join(MODES)}") from None
+
+
+Mode = VlmMode | Literal["deterministic", "medoid", "udav"]
+"""A mode as the enum or its value (the CLI and YAML give strings)."""
+MODES: tuple[str, ...] = tuple(m.value for m in VlmMode)
 
 
 @dataclass(frozen=True)

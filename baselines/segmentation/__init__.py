@@ -1,6 +1,6 @@
 """The segmentation baseline: SegFormer (transformers) or smp models trained on LabelMe frames.
 
-Stage 2 of DESIGN.md: LabelMe frames -> trained SegFormer -> class probabilities per
+Stage "segment" (docs/ARCHITECTURE.md, "The run contract"): LabelMe frames -> trained SegFormer -> class probabilities per
 test frame, which the cost-map stage turns into the A* cost map (paper, Sec. "A*
 Planning": SegFormer-b5 fine-tuned on the non-test frames over nine classes).
 

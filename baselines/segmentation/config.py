@@ -56,7 +56,7 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class FlightSpec:
-    """One flight folder in the real-flight layout (DESIGN.md) and how to split it.
+    """One flight folder in the real-flight layout (docs/ARCHITECTURE.md, "A flight on disk") and how to split it.
 
     Attributes:
         path: the flight folder.

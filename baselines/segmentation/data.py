@@ -87,7 +87,7 @@ class LabelledFrame:
         return f"{self.flight}/{self.frame_id}"
 
     def load(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
-        from scenes.labelme import rasterize
+        from costmaps.rasterize import rasterize
 
         image = read_rgb(self.image_path)
         mask = rasterize(self.label_path, list(self.class_names), unknown=self.unknown_labels,

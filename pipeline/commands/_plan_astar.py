@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scenes.guard import Output
+from pipeline.guard import Output
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scenes.guard import Output
+from pipeline.guard import Output
+from vlm.udav import MODES, VlmMode
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a flight folder, a flight's pathguides.json, or a queries JSONL "
                    "(query_id, image, start, target)")
     p.add_argument("--out", required=True, type=Path, metavar="P.jsonl", help="predictions file")
-    p.add_argument("--mode", choices=("deterministic", "medoid", "udav"), default="udav")
+    p.add_argument("--mode", choices=MODES, default=VlmMode.UDAV.value)
     p.add_argument("--models", default=None, metavar="M1,M2",
                    help="zero-shot sweep: comma-separated model adapters (qwen2.5-vl, qwen3-vl, internvl3, "
                    "llava-onevision, smolvlm2) or the config's 'models' entries; every model's records go "

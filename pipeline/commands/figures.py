@@ -12,8 +12,8 @@ from eval.metrics import resample_batch
 from eval.outputs import find_config_value
 from eval.scoring import load_predictions, load_scores
 from eval.stats import threshold_sweep
+from pipeline.guard import Output
 from scenes.errors import ConfigError, DataFormatError
-from scenes.guard import Output
 from scenes.images import read_rgb
 from scenes.methods import sweep_of
 from scenes.records import read_references

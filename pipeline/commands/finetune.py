@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     def score(pred_xy, ref_xy):  # type: ignore[no-untyped-def]
         return score_pair(pred_xy, ref_xy, m=m)
 
-    from scenes.guard import Output, guard_outputs
+    from pipeline.guard import Output, guard_outputs
 
     with guard_outputs([Output(Path(cfg.output_dir), "dir", "fine-tuning folder")]):
         result = run_finetune(cfg, score_fn=score, only_stage=args.stage, evaluate=not args.no_eval,

@@ -1,4 +1,4 @@
-"""`udav ingest`: real footage into a flight folder (DESIGN.md layout).
+"""`udav ingest`: real footage into a flight folder (docs/ARCHITECTURE.md, "A flight on disk").
 
     udav ingest video DJI_0001.MP4 --srt DJI_0001.SRT --fps 2 --out flights/D1
     udav ingest labelme annotations/ --out flights/D1
@@ -11,8 +11,8 @@ import argparse
 import re
 from pathlib import Path
 
-from scenes.guard import Output
-from scenes.labelme_ingest import DEFAULT_PATHGUIDE_PATTERN
+from ingest.labelme import DEFAULT_PATHGUIDE_PATTERN
+from pipeline.guard import Output
 
 
 def _seconds(text: str) -> float:
@@ -108,7 +108,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_video(args: argparse.Namespace) -> int:
-    from scenes.video import VideoIngestConfig, ingest_video
+    from ingest.video import VideoIngestConfig, ingest_video
 
     cfg = VideoIngestConfig(every=args.every, fps=args.fps, start_s=args.start, end_s=args.end,
                             image_format=args.image_format, jpeg_quality=args.quality, name=args.name,
@@ -127,7 +127,7 @@ def run_video(args: argparse.Namespace) -> int:
 
 
 def run_labelme(args: argparse.Namespace) -> int:
-    from scenes.labelme_ingest import LabelMeIngestConfig, ingest_labelme
+    from ingest.labelme import LabelMeIngestConfig, ingest_labelme
 
     cfg = LabelMeIngestConfig(pathguide_pattern=args.pathguide_pattern, ugv_label=args.ugv_label,
                               name=args.name)
@@ -139,7 +139,7 @@ def run_labelme(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from scenes.labelme_ingest import LabelMeIngestConfig, export_labelme
+    from ingest.labelme import LabelMeIngestConfig, export_labelme
 
     cfg = LabelMeIngestConfig(pathguide_pattern=args.pathguide_pattern, ugv_label=args.ugv_label)
     res = export_labelme(args.flight, args.out, config=cfg, images=args.images, frames=args.frames)

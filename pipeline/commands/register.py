@@ -7,10 +7,10 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from pipeline.guard import Output
 from registration.config import RegistrationConfig, SequenceConfig
 from registration.stage import describe, register_folder
 from scenes.config import load_config
-from scenes.guard import Output
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -14,9 +14,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run every stage on the flights of a run config (resumable)",
-                       description="Stages: data, register, tracks, segment, costmap, plan_astar, plan_cudav, "
-                       "plan_vlm, score, report. A rerun skips what is done; a changed config redoes only "
-                       "what it touches; a killed run loses only the item in flight.")
+                       description="Stages: data, split, register, tracks, segment, costmap, one plan_<planner> per "
+                       "enabled planner (plan_human, plan_astar, plan_cudav, plan_vlm), score, report. A rerun skips what is done; a changed config redoes only "
+                       "what it touches; a killed run loses only the batch in flight.")
     p.add_argument("config", type=Path, help="run config YAML (see pipeline/configs/demo.yaml)")
     p.add_argument("--out", type=Path, default=None, help="output folder (overrides out_dir)")
     add_run_flags(p)

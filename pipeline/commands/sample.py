@@ -6,11 +6,11 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from pipeline.guard import Output
 from scenes.config import load_config
 from scenes.flight import read_flight
-from scenes.guard import Output
 from scenes.io import read_json
-from scenes.synthetic import GT_DIR, SyntheticConfig, generate_flight
+from synthetic import GT_DIR, SyntheticConfig, generate_flight
 
 
 def register(sub: argparse._SubParsersAction) -> None:

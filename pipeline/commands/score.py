@@ -7,7 +7,7 @@ from pathlib import Path
 
 from eval.outputs import write_score_dir
 from eval.scoring import INVALID_POLICIES, ScoreConfig, score_files
-from scenes.guard import Output, refuse_empty
+from pipeline.guard import Output, refuse_empty
 from scenes.io import read_json
 from scenes.records import REFERENCE_KINDS
 

@@ -19,8 +19,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from pipeline.guard import Output, guard_outputs
 from scenes.errors import ConfigError
-from scenes.guard import Output, guard_outputs
 
 
 def _config(args: argparse.Namespace) -> Any:

@@ -8,10 +8,9 @@ from pathlib import Path
 from eval import tables as T
 from eval.scoring import load_scores
 from eval.stats import threshold_sweep
+from pipeline.guard import Output
 from scenes.errors import ConfigError
-from scenes.guard import Output
 from scenes.methods import HUMAN, MethodKind, families, medoids, sweep_of, try_parse
-from scenes.methods import labels as method_labels
 
 NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired", "zeroshot")
 
@@ -84,7 +83,10 @@ def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-d
         names = det | set(med)
     if table == "planner":
         names.discard(HUMAN)  # the planner table scores against the human PathGuide
-    return method_labels(names)
+    from eval.labels import labels
+    from pipeline.planners.registry import family_labels
+
+    return labels(names, family_labels())
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from pipeline.guard import Output
 from registration.stage import tracks_for
 from registration.tracks import TrackConfig
-from scenes.guard import Output
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,4 @@
-"""Planner fingerprints (scenes.sampling.Planner): every input that changes a record changes it.
+"""Planner fingerprints (planning.protocol.Planner): every input that changes a record changes it.
 
 Covers the classical stochastic A* sampler, grid A* over a cost-map folder (with the
 resumable ``plan_queries``) and the VLM sampler.
@@ -16,11 +16,11 @@ from baselines.astar_batch import CostmapSource, GridAStarPlanner, PlanSettings,
 from baselines.stochastic import StochasticAStarSampler, StochasticConfig
 from costmaps.config import ClearanceConfig, CostConfig
 from costmaps.io import load_costmap
+from planning.protocol import Planner, TrajectorySampler
 from scenes.classes import PAPER_CLASSES
 from scenes.frames import PlanningQuery
 from scenes.images import write_rgb
 from scenes.records import read_predictions
-from scenes.sampling import Planner, TrajectorySampler
 from vlm.backends import GenerationResult
 from vlm.sampler import SamplerConfig, VlmSampler
 

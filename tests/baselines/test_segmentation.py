@@ -65,8 +65,7 @@ def make_flight(root: Path, n: int = 6, h: int = 64, w: int = 96, bad: dict | No
 
     ``bad``: {"unknown_label": frame index} or {"wrong_size": frame index} plants an error.
     """
-    from scenes.flight import write_flight
-    from scenes.labelme import write_labelme
+    from ingest.writer import write_flight, write_labelme
 
     bad = bad or {}
     frames = []

@@ -7,9 +7,9 @@ import pytest
 
 from baselines.stochastic import StochasticAStarSampler, StochasticConfig, draw_class_mask
 from costmaps.config import CostConfig
+from planning.protocol import SampleBatch, TrajectorySampler, UncertainRegion
 from scenes.classes import PAPER_CLASSES
 from scenes.frames import PlanningQuery
-from scenes.sampling import SampleBatch, TrajectorySampler, UncertainRegion
 
 ROCK = PAPER_CLASSES.index("rock")
 H, W = 48, 64

@@ -39,13 +39,48 @@ ROCK = PAPER_CLASSES.index("rock")
 WATER = PAPER_CLASSES.index("water")
 
 
+#: The paper's nine classes in id order (Method, "A* Planning"), spelled out here rather than
+#: imported, so the table is checked against the paper and not against itself.
+PAPER_NINE = ("background", "water", "barrier", "vehicle", "person", "animal", "rock", "bench", "tree")
+#: The paper's lethal classes: everything its planners must avoid (Prompt 1: "Follow open ground
+#: and avoid water, barriers, large rocks, vehicles, people, animals, trees, benches"), i.e.
+#: every class but background, which is the open ground A* may cross.
+PAPER_LETHAL = ("water", "barrier", "vehicle", "person", "animal", "rock", "bench", "tree")
+
+
 def test_default_table_is_the_papers():
     cfg = CostConfig()
+    assert cfg.classes == PAPER_NINE
     costs = dict(zip(cfg.classes, cfg.class_costs(), strict=True))
-    assert costs["background"] == 1.0
-    assert cfg.lethal_classes() == ("water", "barrier", "vehicle", "person", "animal", "rock",
-                                    "bench", "tree")
-    assert all(math.isinf(costs[c]) for c in cfg.lethal_classes())
+    assert costs == {"background": 1.0, **{c: math.inf for c in PAPER_LETHAL}}
+    assert cfg.lethal_classes() == PAPER_LETHAL
+    # what the cost map makes of each class id: a one-cell mask per class
+    cost = base_cost_from_mask(np.arange(9, dtype=np.uint8)[None], cfg)[0]
+    assert [PAPER_NINE[i] for i in np.flatnonzero(np.isinf(cost))] == list(PAPER_LETHAL)
+    assert cost[0] == 1.0
+
+
+@pytest.mark.parametrize("name", PAPER_NINE)
+def test_astar_never_crosses_a_lethal_class(name):
+    """A wall of one class across a background field, with a gap at the bottom: A* on the
+    default cost map goes through the gap for each of the paper's lethal classes (and finds
+    nothing when the wall is closed), and straight across for background."""
+    from baselines.astar import plan
+
+    k = PAPER_NINE.index(name)
+    mask = np.zeros((9, 15), np.uint8)
+    mask[:8, 7] = k  # rows 0..7 of column 7; row 8 is the gap
+    res = plan(cost_from_mask(mask, CostConfig()).cost, (0, 0), (0, 14), snap_radius=0)
+    assert res.ok, res.reason
+    rows, cols = res.path_rc.T
+    crossed = rows[cols == 7]
+    if name in PAPER_LETHAL:
+        assert (crossed == 8).all() and not (mask[rows, cols] == k).any()
+        mask[8, 7] = k  # closed
+        closed = plan(cost_from_mask(mask, CostConfig()).cost, (0, 0), (0, 14), snap_radius=0)
+        assert not closed.ok and closed.status == "unreachable"
+    else:
+        assert (rows == 0).all() and len(res.path_rc) == 15  # the straight line, 15 cells
 
 
 def test_hand_computed_mask_costs_with_ignore_index():

@@ -77,19 +77,50 @@ def test_latency_table(scored) -> None:
     assert (0, 0) in t.bold and "1.50×" in t.to_markdown()
 
 
-def test_planner_table_with_sweep_and_reconsideration(scored) -> None:
-    df, ctx = scored
+def _hand_scores() -> pd.DataFrame:
+    """Four queries of one dataset: 'det' and 'med' always valid, 'udav' invalid on q3; the
+    medoid's u_max (the UDAV record carries the same) is 0.2, 0.5, 0.7, 0.9."""
+    ade = {"det": [1.0, 2.0, 3.0, 4.0], "med": [2.0, 2.0, 2.0, 10.0], "udav": [1.0, 1.5, 5.0, np.nan]}
+    rows = []
+    for m, vals in ade.items():
+        for i, v in enumerate(vals):
+            ok = bool(np.isfinite(v))
+            rows.append({"query_id": f"D1/f{i:03d}/1", "method": m, "dataset": "D1", "valid": ok, "scored": ok,
+                         "ade": v, "u_max": [0.2, 0.5, 0.7, 0.9][i] if m != "det" else np.nan})
+    return pd.DataFrame(rows)
+
+
+def test_planner_table_with_sweep_and_reconsideration() -> None:
+    """Every cell worked out by hand: Valid %, mean, median, P90, P95 (numpy's linear
+    percentiles), the UDAV run's reconsideration % at its tau, the sweep rows of Eq.
+    selective_replanning below a rule, and bold exactly on each error column's minimum."""
     from eval.stats import threshold_sweep
 
-    sweep = threshold_sweep(df, "udav", "good", [0.3, 0.6])
-    t = T.planner_table(df, {"good": "K=5 medoid", "bad": "Deterministic", "udav": "UDAV"}, ctx,
+    df = _hand_scores()
+    sweep = threshold_sweep(df, "med", "udav", [0.3, 0.8])
+    t = T.planner_table(df, {"det": "Deterministic", "med": "K=5 medoid", "udav": "UDAV"}, T.TableContext(),
                         taus={"udav": 0.6}, sweep=sweep)
-    u = df[df.method == "udav"].u_max
-    assert t.rows[2][6] == pytest.approx(100 * (u > 0.6).mean())
-    assert t.rows[0][6] is None and len(t.rows) == 5 and t.breaks == (2, 3)
-    assert t.rows[3][0] == "UDAV, τ=0.30" and r"$\tau$" in t.to_latex()
-    assert (0, 2) in t.bold or any(i >= 3 for i, j in t.bold if j == 2)
-    assert not any(j == 1 for _, j in t.bold)  # Valid is never bolded
+    expect = [
+        ("Deterministic", 100.0, 2.5, 2.5, 3.7, 3.85, None),
+        ("K=5 medoid", 100.0, 4.0, 2.0, 7.6, 8.8, None),
+        ("UDAV", 75.0, 2.5, 1.5, 4.3, 4.65, 50.0),              # scored 1, 1.5, 5; u 0.7, 0.9 > 0.6
+        # tau 0.3: q1..q3 take udav's (1.5, 5, invalid), q0 the medoid's 2
+        ("UDAV, τ=0.30", 75.0, 8.5 / 3, 2.0, 4.4, 4.7, 75.0),
+        # tau 0.8: only q3 takes udav's (invalid); 2, 2, 2 from the medoid
+        ("UDAV, τ=0.80", 75.0, 2.0, 2.0, 2.0, 2.0, 25.0),
+    ]
+    assert len(t.rows) == len(expect)
+    for got, want in zip(t.rows, expect, strict=True):
+        assert got[0] == want[0]
+        assert got[6] == (None if want[6] is None else pytest.approx(want[6]))
+        assert list(got[1:6]) == pytest.approx(list(want[1:6])), want[0]
+    assert t.breaks == (2, 3)  # a rule above the UDAV run and above the sweep
+    # best per error column over all rows; Valid and Reconsider. are never bold
+    assert t.bold == {(4, 2), (2, 3), (4, 4), (4, 5)}
+    md = t.to_markdown()
+    assert "| UDAV | 75.0% | 2.50 | **1.50** | 4.30 | 4.65 | 50.0% |" in md
+    assert "| UDAV, τ=0.80 | 75.0% | **2.00** | 2.00 | **2.00** | **2.00** | 25.0% |" in md
+    assert r"$\tau$" in t.to_latex() and "tau per method: UDAV 0.6." in t.notes
 
 
 def test_physical_table_needs_executed_and_gives_mean_std(tmp_path: Path, scored) -> None:

@@ -77,9 +77,30 @@ def world(tiny_run: Path, tmp_path: Path) -> World:
 
 
 def tree(root: Path) -> dict[str, str]:
-    """sha256 of every file under ``root`` (advisory lock files excepted)."""
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and not p.name.endswith(".lock")}
+    """Every path under ``root`` (advisory lock files excepted): a file's sha256, a folder's
+    "<dir>", a link's target."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.name.endswith(".lock"):
+            continue
+        if p.is_symlink():
+            out[str(p.relative_to(root))] = f"-> {os.readlink(p)}"
+        elif p.is_dir():
+            out[str(p.relative_to(root))] = "<dir>"
+        else:
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def tree_diff(before: dict[str, str], after: dict[str, str]) -> dict[str, list[str]]:
+    """What differs between two :func:`tree` s: paths added, removed and changed (empty lists: nothing)."""
+    return {"added": sorted(after.keys() - before.keys()), "removed": sorted(before.keys() - after.keys()),
+            "changed": sorted(k for k in before.keys() & after.keys() if before[k] != after[k])}
+
+
+def assert_unchanged(before: dict[str, str], root: Path, argv: list[str]) -> None:
+    diff = tree_diff(before, tree(root))
+    assert not any(diff.values()), f"{argv} left {diff}"
 
 
 def visible_lines(err: str) -> list[str]:
@@ -101,9 +122,7 @@ def assert_one_clean_line(argv: list[str], root: Path, capsys: pytest.CaptureFix
     assert len(lines) == 1 and "Traceback" not in err, err
     for e in expect:
         assert e in lines[0], (e, lines[0])
-    after = tree(root)
-    changed = [k for k, v in before.items() if after.get(k) != v]
-    assert not changed, f"{argv} changed {changed}"
+    assert_unchanged(before, root, argv)
     return lines[0]
 
 
@@ -148,11 +167,15 @@ def _wrong_size_frame(w: World) -> None:
     write_rgb(w.frame(5), read_rgb(w.frame(5))[:200, :300])
 
 
-def _hold_lock(w: World) -> subprocess.Popen[str]:
+def _hold_lock(*targets: Path) -> subprocess.Popen[str]:
+    """A child process that holds the advisory output lock of each of ``targets`` (a file or a
+    run folder) until it is killed, as a first writer does."""
     code = textwrap.dedent(f"""
-        import sys, time
+        import contextlib, sys, time
         from scenes.locks import output_lock
-        with output_lock({str(w.predictions)!r}):
+        with contextlib.ExitStack() as stack:
+            for t in {[str(t) for t in targets]!r}:
+                stack.enter_context(output_lock(t))
             print("locked", flush=True)
             time.sleep(60)
     """)
@@ -245,13 +268,22 @@ def test_bad_input_gets_one_clear_line_and_changes_nothing(name: str, world: Wor
 
 
 def test_second_writer_is_refused_naming_the_holder(world: World, capsys: pytest.CaptureFixture[str]) -> None:
-    holder = _hold_lock(world)
+    """A first writer (another process) holds the locks of a predictions file and of a run
+    folder with a result in it: a second `plan` or `run` into either is refused by the lock (not
+    by some earlier check), names the output and the holder's PID, and changes nothing."""
+    run_dir = world.root / "run"  # the config's out_dir
+    run_dir.mkdir()
+    (run_dir / "manifest.json").write_text('{"first": "writer"}')
+    config = world.config()
+    holder = _hold_lock(world.predictions, run_dir)
     try:
         line = assert_one_clean_line(_plan(world, "--out", str(world.predictions)), world.root, capsys,
-                                     "astar.jsonl", f"PID {holder.pid}")
+                                     "astar.jsonl", f"PID {holder.pid}", "advisory lock")
         assert "wait" in line
-        assert_one_clean_line(["run", str(world.config()), "--out", str(world.predictions)], world.root,
-                              capsys, "is a file")
+        for argv in (["run", str(config)], ["run", str(config), "--out", str(run_dir)]):
+            line = assert_one_clean_line(argv, world.root, capsys, str(run_dir), f"PID {holder.pid}",
+                                         "advisory lock")
+            assert "is a file" not in line and "wait" in line
     finally:
         holder.kill()
         holder.wait()
@@ -334,8 +366,7 @@ def _check_cli(argv: list[str], root: Path, capsys: pytest.CaptureFixture[str]) 
     if rc == 1:
         lines = visible_lines(err)
         assert len(lines) == 1 and "Traceback" not in err, err
-        after = tree(root)
-        assert not [k for k, v in before.items() if after.get(k) != v]
+        assert_unchanged(before, root, argv)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -46,7 +46,7 @@ def test_rerun_skips_everything_and_dry_run_explains(tiny_run: Path, capsys: pyt
                                                      ) -> None:
     assert main(["demo", "--config", "demo-tiny", "--out", str(tiny_run), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert out.count("up to date") == 10 and "[run " not in out
+    assert out.count("up to date") == 11 and "[run " not in out
 
 
 def _free_port() -> int:
@@ -58,8 +58,9 @@ def _free_port() -> int:
 def test_every_planner_plans_for_real(tiny_run: Path) -> None:
     """The CI demo exercises A* and classical UDAV on cost maps that leave the ground
     traversable: every query of every planner ends ok (the 10 test queries of 2 frames)."""
-    astar = read_json(tiny_run / "plan_astar" / "_stage.json")["summary"]
-    assert astar["astar"]["status"] == {"ok": 10} and astar["human"]["records"] == 10
+    astar = read_json(tiny_run / "plan_astar" / "_stage.json")["summary"]["astar/S1"]
+    human = read_json(tiny_run / "plan_human" / "_stage.json")["summary"]["human"]
+    assert astar["status"] == {"astar": {"ok": 10}} and human["records"] == 10
     cudav = read_json(tiny_run / "plan_cudav" / "_stage.json")["summary"]["S1"]
     assert set(cudav["status"]) == {"astar_medoid_k4", "astar_udav_tau0.02", "astar_udav_tau0.05",
                                     "astar_udav_tau0.10"}
@@ -98,7 +99,7 @@ def test_vlm_backend_that_does_not_answer_fails_only_its_stage(tiny_run: Path, t
     assert stages["score"]["status"] == "done" and stages["report"]["status"] == "done"
     assert "127.0.0.1" in stages["plan_vlm"]["reason"]
     report = (run / "report.md").read_text()
-    assert "The VLM stage failed" in report and "SegFormer + A*" in report
+    assert "The plan_vlm stage failed" in report and "SegFormer + A*" in report
     assert "stage plan_vlm failed" in capsys.readouterr().out
 
 

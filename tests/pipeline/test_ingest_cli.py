@@ -59,7 +59,8 @@ def test_video_and_labelme_ingest_give_a_flight_udav_run_takes_end_to_end(
     rc, out, err = _run(capsys, ["run", str(cfg), "--out", str(run)])
     assert rc == 0, out[-2000:] + err[-2000:]
     done = [ln.split()[1] for ln in out.splitlines() if ln.startswith("[done]")]
-    assert done == ["data", "split", "register", "tracks", "costmap", "plan_astar", "score", "report"]
+    assert done == ["data", "split", "register", "tracks", "costmap", "plan_human", "plan_astar", "score",
+                    "report"]
 
     # registration used the SRT's nadir gimbal for the affine model, every pair registered
     reg = json.loads((run / "register" / "D1" / "homographies.json").read_text())

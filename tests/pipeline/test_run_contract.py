@@ -1,4 +1,4 @@
-"""The run contract (DESIGN.md): numbers that cannot go stale.
+"""The run contract (docs/ARCHITECTURE.md): numbers that cannot go stale.
 
 * every stage reads only what it declares (audited file accesses of a real run);
 * an incremental rerun after a config change equals a from-scratch run of the changed
@@ -33,8 +33,8 @@ from tests.pipeline.conftest import REPO, AuditedRun
 pytestmark = pytest.mark.slow
 
 TIMING_KEYS = frozenset({"latency_s", "latencies_s", "seconds", "elapsed_s"})
-ALL_STAGES = ["data", "split", "register", "tracks", "segment", "costmap", "plan_astar", "plan_cudav",
-              "score", "report"]
+ALL_STAGES = ["data", "split", "register", "tracks", "segment", "costmap", "plan_human", "plan_astar",
+              "plan_cudav", "score", "report"]
 
 
 # ----------------------------------------------------------------------------- snapshots
@@ -66,7 +66,7 @@ def snapshot(run: Path) -> dict[str, Any]:
     tables = sorted(layout.report.tables.glob("*.csv")) + sorted(layout.score.dir.rglob("*.csv"))
     for f in tables:
         out[str(f.relative_to(run))] = _csv_rows(f, run)
-    files = [p for name in ("plan_astar", "plan_cudav") for p in layout.stage(name).outputs()]  # type: ignore[attr-defined]
+    files = [p for name in ("plan_human", "plan_astar", "plan_cudav") for p in layout.stage(name).outputs()]  # type: ignore[attr-defined]
     files += [layout.split.references, layout.tracks.references]
     for f in files:
         text = f.read_text()
@@ -102,8 +102,8 @@ def test_every_stage_reads_only_what_it_declares(audited_tiny_run: AuditedRun) -
             if owner != stage:
                 bad.append(f"{stage} wrote {path}")
             continue
-        if Path(path) == layout.manifest.resolve() or Path(path).name == "_stage.json":
-            continue  # the run manifest and the stage markers are the engine's, readable by all
+        if Path(path) == layout.manifest.resolve():
+            continue  # the run manifest is the engine's, readable by all (stage markers are not)
         declared = {stage, *stages[stage].reads, *stages[stage].soft_reads}
         if owner is not None and owner not in declared:
             bad.append(f"{stage} read {path} of stage {owner} without declaring it")
@@ -112,6 +112,11 @@ def test_every_stage_reads_only_what_it_declares(audited_tiny_run: AuditedRun) -
     assert {"data"} <= seen["register"] and {"segment"} <= seen["costmap"]
     assert {"costmap", "split", "data"} <= seen["plan_astar"] and {"segment"} <= seen["plan_cudav"]
     assert {"plan_astar", "plan_cudav", "tracks", "split"} <= seen["score"]
+    # markers are audited too: the report reads other stages' markers (the run summary), and only
+    # through its declared inputs
+    marker_reads = {layout.owner(p) for st, _e, p, w in audited_tiny_run.events
+                    if st == "report" and not w and Path(p).name == "_stage.json"}
+    assert {"register", "segment", "plan_cudav"} <= marker_reads
 
 
 def test_undeclared_config_or_stage_read_is_refused(tmp_path: Path) -> None:
@@ -128,11 +133,13 @@ def test_undeclared_config_or_stage_read_is_refused(tmp_path: Path) -> None:
         return {}
 
     def allowed(ctx: Any) -> dict[str, Any]:
+        assert not hasattr(ctx, "layout")  # no way round the declared reads
+        assert set(ctx.markers()) <= {"plan_cudav"}  # markers only of declared inputs
         return {"k": ctx.cfg.planners.classical_udav.k}
 
     st = [Stage("plan_cudav", reads_costs, config=("planners.classical_udav",)),
-          Stage("plan_vlm", reads_segment, config=()), Stage("plan_astar", allowed,
-                                                             config=("planners.classical_udav.k",))]
+          Stage("plan_vlm", reads_segment, config=()),
+          Stage("plan_astar", allowed, config=("planners.classical_udav.k",), soft_reads=("plan_cudav",))]
     outs = {o.name: o for o in run_stages(layout, st, cfg, log=lambda s: None)}
     assert outs["plan_cudav"].status == "failed" and "'costs'" in outs["plan_cudav"].reason
     assert "UndeclaredRead" in outs["plan_cudav"].reason
@@ -169,7 +176,8 @@ MUTATIONS: dict[str, tuple[dict[str, Any], list[str]]] = {
     "m": ({"m": 12}, ["score", "report"]),
     "robot_radius_m": ({"robot_radius_m": 0.5}, ["score", "report"]),
     "split_seed": ({"seeds": {"split": 1}},
-                   ["split", "tracks", "segment", "costmap", "plan_astar", "plan_cudav", "score", "report"]),
+                   ["split", "tracks", "segment", "costmap", "plan_human", "plan_astar", "plan_cudav", "score",
+                    "report"]),
     "registration_detector": ({"registration": {"pair": {"detector": "orb"}}},
                               ["register", "tracks", "score", "report"]),
 }
@@ -242,7 +250,7 @@ KILLER = textwrap.dedent("""
         import baselines.astar_batch as m
         wrap(m.GridAStarPlanner, "plan")
     elif target == "append":
-        import scenes.predlog as m
+        import planning.log as m
         wrap(m.PredictionLog, "append")
     elif target == "score":
         import eval.outputs as m
@@ -254,7 +262,7 @@ KILLER = textwrap.dedent("""
 KILLS = {
     # stage to redo, what to kill in, the call that dies, torn line?
     "plan_astar": ("plan_astar", "astar", 7, False),       # during the second frame's queries
-    "plan_astar_torn": ("plan_astar", "append", 3, True),  # human ok, first A* frame torn mid-write
+    "plan_astar_torn": ("plan_astar", "append", 2, True),  # first A* frame ok, the second torn mid-write
     "plan_cudav_torn": ("plan_cudav", "append", 2, True),  # second batch of 8 queries torn
     "score": ("score", "score", 2, False),                 # pathguide scores written, executed not
 }

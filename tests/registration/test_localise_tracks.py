@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ingest.writer import write_labelme
 from registration.chain import Link, SequenceRegistration, _assemble
 from registration.localise import (
     PinholeCamera,
@@ -23,7 +24,6 @@ from registration.quality import PairStatus
 from registration.tracks import TrackConfig, executed_references, executed_track
 from scenes.errors import DataFormatError
 from scenes.frames import Frame, PlanningQuery
-from scenes.labelme import write_labelme
 
 W, H = 200, 100
 

@@ -21,7 +21,7 @@ from registration.stage import register_folder
 from registration.store import open_sequence
 from registration.tracks import TrackConfig, executed_track
 from scenes.coords import apply_homography
-from scenes.synthetic import SyntheticConfig, generate_flight, read_ground_truth
+from synthetic import SyntheticConfig, generate_flight, read_ground_truth
 
 CHAIN = 30
 
@@ -76,11 +76,11 @@ def test_executed_track_over_30_frames(long_flight: Path, registered) -> None:
 
 def test_recovered_tracks_of_every_planning_frame_match_the_true_tracks(long_flight: Path, registered) -> None:
     """The executed references `udav tracks` writes for PathGuide 1 of every planning frame,
-    point by point against the true track (scenes.synthetic.truth.executed_track_errors, the
+    point by point against the true track (synthetic.truth.executed_track_errors, the
     report's "Recovered executed track" section): median <= 0.5 px, every point <= 3 px."""
     from registration.stage import tracks_for
     from scenes.records import read_references
-    from scenes.synthetic.truth import executed_track_errors
+    from synthetic.truth import executed_track_errors
 
     _, reg_dir = registered
     out = reg_dir / "tracks.jsonl"

@@ -1,6 +1,6 @@
 """The UGV localiser (``--ugv track``) on small synthetic sequences over a real photo.
 
-Known answers from :mod:`registration.ugv_sim` (true boxes and homographies): the
+Known answers from :mod:`synthetic.ugv_sim` (true boxes and homographies): the
 localiser stays on the vehicle from a box or a point seed; an occluded, vanished or
 out-of-frame vehicle is ``lost`` with a reason, never ``ok`` off the vehicle; it
 re-acquires after an occlusion; a tracker that drifts off the vehicle is caught.
@@ -18,10 +18,10 @@ import pytest
 from numpy.typing import NDArray
 
 from registration.geometry import compose
-from registration.ugv_sim import SimConfig, SimSequence, render_sequence
 from registration.ugv_tracker import UgvSeed, UgvTrackerConfig, estimate_box_wh, track_ugv
 from scenes.coords import apply_homography
 from scenes.errors import ConfigError, DataFormatError
+from synthetic.ugv_sim import SimConfig, SimSequence, render_sequence
 from tests._paths import REALDATA
 
 REAL = REALDATA / "drone_dataset_brighton_beach" / "images"
@@ -209,10 +209,9 @@ def test_cut_chain_ends_the_track(seq: SimSequence) -> None:
 
 def test_cli_tracks_with_ugv_track(seq: SimSequence, tmp_path: Path) -> None:
     """`udav register` then `udav tracks --ugv track`, seeded by a LabelMe rectangle."""
+    from ingest.writer import write_flight, write_labelme
     from pipeline.cli import main
-    from scenes.flight import write_flight
     from scenes.frames import Frame
-    from scenes.labelme import write_labelme
     from scenes.pathguides import PathGuide
     from scenes.records import read_references
     from scenes.trajectory import Trajectory

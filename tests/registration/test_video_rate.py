@@ -258,11 +258,40 @@ def test_resume_reads_sizes_from_headers_not_pixels(texture: np.ndarray, tmp_pat
     assert decoded == [] and set(again.frame_sizes) == set(src.frame_ids)
 
 
-def test_gpu_device_choice_is_validated() -> None:
+def test_gpu_device_choice_is_validated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The matcher's device is one of auto / cpu / cuda, refused otherwise where a user sets it
+    (a `udav register --config` file, key pair.device), and auto resolves to CUDA exactly when
+    torch sees a GPU."""
+    import torch
+
     from registration.features import torch_device
+    from scenes.config import load_config
     from scenes.errors import ConfigError
 
-    assert torch_device("cpu") == "cpu"
-    assert torch_device("auto") in ("cpu", "cuda")
-    with pytest.raises((ConfigError, TypeError, ValueError)):
+    for choice in ("auto", "cpu", "cuda"):
+        (tmp_path / "ok.yaml").write_text(f"pair: {{device: {choice}}}\n")
+        assert load_config(SequenceConfig, tmp_path / "ok.yaml").pair.device == choice
+    for bad in ("gpu", "cuda0", "", "CPU"):
+        (tmp_path / "bad.yaml").write_text(f"pair: {{device: '{bad}'}}\n")
+        with pytest.raises(ConfigError) as err:
+            load_config(SequenceConfig, tmp_path / "bad.yaml")
+        msg = str(err.value)
+        assert "pair.device" in msg and all(c in msg for c in ("'auto'", "'cpu'", "'cuda'")), msg
+    assert torch_device("cpu") == "cpu" and torch_device("cuda") == "cuda"
+    torch_device.cache_clear()
+    try:
+        for sees_gpu, want in ((True, "cuda"), (False, "cpu")):
+            monkeypatch.setattr(torch.cuda, "is_available", lambda sees_gpu=sees_gpu: sees_gpu)
+            torch_device.cache_clear()
+            assert torch_device("auto") == want
+            assert torch_device("cpu") == "cpu"  # an explicit choice is never overridden
+    finally:
+        monkeypatch.undo()
+        torch_device.cache_clear()
+
+
+def test_match_subset_is_validated() -> None:
+    from scenes.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="match_subset"):
         dataclasses.replace(RegistrationConfig(), match_subset=-1)

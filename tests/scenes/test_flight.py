@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ingest.writer import write_flight
 from scenes.errors import DataFormatError, MissingFileError, ToolkitError
 from scenes.flight import (
     FlightData,
@@ -19,7 +20,6 @@ from scenes.flight import (
     read_frames_csv,
     read_ugv_csv,
     register_adapter,
-    write_flight,
 )
 from scenes.frames import Frame
 from scenes.images import write_rgb

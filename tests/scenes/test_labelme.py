@@ -22,17 +22,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from costmaps.rasterize import rasterize, shape_to_mask
+from ingest.writer import write_labelme
 from scenes.classes import ClassMap
 from scenes.errors import DataFormatError, MissingFileError
-from scenes.labelme import (
-    SHAPE_TYPES,
-    Shape,
-    rasterize,
-    read_labelme,
-    shape_to_mask,
-    shapes_of_label,
-    write_labelme,
-)
+from scenes.labelme import SHAPE_TYPES, Shape, read_labelme, shapes_of_label
 
 H, W = 20, 30
 CLASSES = ("background", "water", "rock", "tree")

@@ -1,4 +1,4 @@
-"""The method-name contract (scenes/methods.py): format, parse, labels and row order."""
+"""The method-name contract (scenes/methods.py): format, parse and row order (labels: tests/eval/test_labels.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from scenes.methods import (
     MethodKind,
     check_family,
     families,
-    labels,
     medoids,
     ordered,
     parse_method,
@@ -159,34 +158,6 @@ def test_check_family_rejects_non_strings_and_builders_check():
 
 
 # ------------------------------------------------------------------ labels and order
-
-def test_labels_known_answers():
-    """Display labels of the shipped families."""
-    assert labels(["human"]) == {"human": "Human (PathGuide 1)"}
-    lab = labels(["astar", "astar_medoid_k5", "astar_udav_tau0.05", "qwen_det",
-                  "qwen_udav_tau0.60", "qwen_medoid_k5", "astar_det"])
-    assert lab["astar"] == "SegFormer + A*"
-    assert lab["astar_medoid_k5"] == "Classical medoid (K=5)"
-    assert lab["astar_udav_tau0.05"] == "Classical UDAV (τ=0.05)"
-    assert lab["qwen_det"] == "Qwen (deterministic)"
-    assert lab["qwen_udav_tau0.60"] == "UDAV (τ=0.6)"
-    assert lab["qwen_medoid_k5"] == "Qwen medoid (K=5)"
-    assert lab["astar_det"] == "Classical (deterministic)"
-
-
-def test_labels_of_other_families_use_the_family_name():
-    """A family without a display name is shown as written."""
-    lab = labels(["llava", "llava_det", "llava_udav_tau0.10"])
-    assert lab == {"llava": "llava", "llava_det": "llava (deterministic)",
-                   "llava_udav_tau0.10": "llava UDAV (τ=0.1)"}
-
-
-def test_labels_unknown_names_keep_their_name_and_come_last():
-    """Names outside the grammar keep their own name and follow the known ones."""
-    lab = labels(["My Label", "qwen_det", "Other_thing", "human"])
-    assert list(lab) == ["human", "qwen_det", "My Label", "Other_thing"]
-    assert lab["My Label"] == "My Label" and lab["Other_thing"] == "Other_thing"
-
 
 def test_ordered_rows():
     """Human, grid A*, classical medoid/UDAV (tau ascending), then Qwen det/medoid/UDAV."""

@@ -11,16 +11,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ingest.subsample import frame_similarity, subsample_frames
 from scenes.errors import DataFormatError
 from scenes.frames import PlanningQuery, make_query_id
 from scenes.images import write_rgb
-from scenes.split import (
-    assign_query_splits,
-    block_split,
-    frame_similarity,
-    make_blocks,
-    subsample_frames,
-)
+from scenes.split import assign_query_splits, block_split, make_blocks
 
 
 def _ids(n: int) -> list[str]:

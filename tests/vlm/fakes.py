@@ -1,4 +1,4 @@
-"""A genuine test double of :class:`scenes.sampling.TrajectorySampler`.
+"""A genuine test double of :class:`planning.protocol.TrajectorySampler`.
 
 It draws K trajectories around the straight start-target line with isotropic Gaussian
 noise of a per-query standard deviation, marks a scripted number of draws invalid,
@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planning.protocol import SampleAttempt, SampleBatch, UncertainRegion
 from scenes.frames import PlanningQuery
 from scenes.io import stable_hash
-from scenes.sampling import SampleAttempt, SampleBatch, UncertainRegion
 
 
 def make_query(i: int = 1, start=(10.0, 10.0), target=(110.0, 10.0), flight: str = "F") -> PlanningQuery:

@@ -7,17 +7,128 @@ import math
 import numpy as np
 import pytest
 
+from planning.protocol import SampleAttempt, SampleBatch, UncertainRegion
 from scenes.errors import ConfigError
 from scenes.records import read_predictions
-from scenes.sampling import TrajectorySampler
 from tests.vlm.fakes import FakeSampler, line, make_query
 from vlm.consensus import CHI2_2_095
 from vlm.runner import plan_queries, records_for
 from vlm.udav import UdavConfig, final_for_tau, run_udav_batch, udav_query
 
+# ----------------------------------------------------------------------------- known answers
+#: -2 ln 0.05: the chi-square quantile of 2 degrees of freedom at 0.95 (closed form).
+CHI2 = -2.0 * math.log(0.05)
 
-def test_fake_is_a_trajectory_sampler():
-    assert isinstance(FakeSampler(), TrajectorySampler)
+
+def _offsets(ys: list[float], n: int = 5) -> np.ndarray:
+    """A straight 5-waypoint path from (0, 0) to (100, 0), pushed off in y by ``ys``."""
+    return np.column_stack([np.linspace(0.0, 100.0, n), np.asarray(ys, float)])
+
+
+#: K = 4 hand-made initial samples; listed in this order the medoid is the third (the straight
+#: line): mean D_T to the others 4.4 / 3 against 6.8 / 3, 8.4 / 3, 6.8 / 3.
+INITIAL = np.stack([_offsets([0, 0, 6, 0, 0]), _offsets([0, 10, 0, 0, 0]), _offsets([0, 0, 0, 0, 0]),
+                    _offsets([0, 0, -6, 0, 0])])
+#: K_ref = 3 reconsidered samples; the medoid is the middle one (y = 2 on waypoints 1, 2),
+#: the only one that says "shift".
+RECONSIDERED = np.stack([_offsets([0, 4, 4, 0, 0]), _offsets([0, 2, 2, 0, 0]), _offsets([0, 0, 0, 0, 0])])
+
+
+class Scripted:
+    """A sampler that returns given samples (x scaled by ``||t - s|| / 100``), counting calls."""
+
+    name = "hand"
+
+    def __init__(self, initial: dict[str, np.ndarray], reconsidered: dict[str, np.ndarray]) -> None:
+        self.initial, self.reconsidered = initial, reconsidered
+        self.sample_calls: list[str] = []
+        self.reconsider_calls: list[tuple[str, UncertainRegion, SampleBatch]] = []
+
+    def fingerprint(self, query) -> str:
+        return query.query_id
+
+    @staticmethod
+    def _batch(query, xy: np.ndarray, decisions: list[str | None]) -> SampleBatch:
+        scale = float(np.linalg.norm(query.target_xy - query.start_xy)) / 100.0
+        xy = xy * [scale, 1.0] + query.start_xy
+        return SampleBatch(tuple(SampleAttempt("ok", None, x, decision=d) for x, d in zip(xy, decisions, strict=True)),
+                           1.0, 0)
+
+    def sample(self, query, k, seed) -> SampleBatch:
+        self.sample_calls.append(query.query_id)
+        xy = self.initial[query.query_id]
+        assert k == len(xy)
+        return self._batch(query, xy, [None] * k)
+
+    def reconsider(self, query, k, seed, region, previous) -> SampleBatch:
+        self.reconsider_calls.append((query.query_id, region, previous))
+        assert k == len(RECONSIDERED)
+        return self._batch(query, RECONSIDERED, ["keep", "shift", "keep"])
+
+
+def test_udav_on_hand_made_samples_gives_the_hand_computed_answers():
+    """Medoid, u_i, u_max, the region, which queries are reconsidered at which tau, and the
+    final path (Eq. initial_medoid, normalized_uncertainty, selective_replanning), all worked
+    out by hand for three queries: q1 (||t - s|| = 100), q2 (the same spread over 200 px:
+    half the uncertainty) and q3 (four identical samples)."""
+    q1 = make_query(1, start=(0.0, 0.0), target=(100.0, 0.0))
+    q2 = make_query(2, start=(0.0, 0.0), target=(200.0, 0.0))
+    q3 = make_query(3, start=(0.0, 0.0), target=(100.0, 0.0))
+    sampler = Scripted({q1.query_id: INITIAL, q2.query_id: INITIAL, q3.query_id: np.stack([INITIAL[2]] * 4)},
+                       {})
+    cfg = UdavConfig(k=4, k_ref=3, n=5, taus=(0.06, 0.12, 0.13))
+    o1, o2, o3 = run_udav_batch(sampler, [q1, q2, q3], cfg)
+
+    # waypoint 1: y = 0, 10, 0, 0 (var 25); waypoint 2: y = 6, 0, 0, -6 (var 24); x never varies
+    u1 = [0.0, math.sqrt(CHI2 * 25) / 100, math.sqrt(CHI2 * 24) / 100, 0.0, 0.0]  # 0.1224, 0.1199
+    np.testing.assert_allclose(o1.initial.u, u1, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(o2.initial.u, np.divide(u1, 2), rtol=1e-12, atol=1e-15)  # 0.0612, 0.0600
+    np.testing.assert_array_equal(o3.initial.u, np.zeros(5))
+    assert o1.initial.u_max == pytest.approx(u1[1], rel=1e-12) and o3.initial.u_max == 0.0
+    assert (o1.initial.medoid, o2.initial.medoid, o3.initial.medoid) == (2, 2, 0)  # a tie: the lowest index
+    for o in (o1, o2, o3):
+        np.testing.assert_allclose(o.initial.medoid_xy, _offsets([0] * 5) * [o.query.target_xy[0] / 100, 1])
+
+    # one pass: q1 and q2 are above the smallest tau, q3 never; the region is the one at 0.06
+    assert sampler.sample_calls == [q1.query_id, q2.query_id, q3.query_id]
+    assert [c[0] for c in sampler.reconsider_calls] == [q1.query_id, q2.query_id]
+    (_, r1, prev1), (_, r2, _) = sampler.reconsider_calls
+    assert (r1.first, r1.last, r1.peak) == (1, 2, 1) and r1.u_peak == pytest.approx(u1[1], rel=1e-12)
+    assert r1.box_xyxy == (25.0, -6.0, 50.0, 10.0)  # all samples' waypoints 1..2
+    assert (r2.first, r2.last, r2.peak) == (1, 1, 1)  # 0.0600 is not above 0.06
+    assert r2.box_xyxy == (50.0, 0.0, 50.0, 10.0)
+    assert prev1.meta["medoid_index"] == 2 and prev1.meta["u"] == pytest.approx(u1)
+    assert o3.reconsidered is None and o1.region_tau == 0.06
+
+    # which queries are reconsidered at each tau, and the final path (W_ref's medoid or W_med)
+    w_ref = _offsets([0, 2, 2, 0, 0])
+    expect = {0.06: (True, True, False), 0.12: (True, False, False), 0.13: (False, False, False)}
+    for tau, triggered in expect.items():
+        for o, trig in zip((o1, o2, o3), triggered, strict=True):
+            c = final_for_tau(o, tau)
+            scale = [o.query.target_xy[0] / 100, 1]
+            assert c.triggered == trig, (o.query.query_id, tau)
+            if trig:
+                assert c.stage == "reconsidered" and c.decision == "shift"
+                np.testing.assert_allclose(c.xy, w_ref * scale)
+            else:
+                assert c.stage == "initial" and c.decision is None
+                np.testing.assert_allclose(c.xy, INITIAL[2] * scale)
+
+    # the runner's records carry the same answers
+    recs = records_for("udav", Scripted({q1.query_id: INITIAL}, {}), cfg, [q1])[0]
+    assert [r.method for r in recs] == ["hand_medoid_k4", "hand_udav_tau0.06", "hand_udav_tau0.12",
+                                        "hand_udav_tau0.13"]
+    medoid, lo, mid, hi = recs
+    np.testing.assert_allclose(medoid.waypoints, INITIAL[2])
+    assert medoid.u_max == pytest.approx(u1[1], rel=1e-12) and medoid.extra["initial"]["medoid_index"] == 2
+    for r in (lo, mid):
+        np.testing.assert_allclose(r.waypoints, w_ref)
+        assert r.decision == "shift" and r.extra["reconsidered"] and r.extra["reconsideration"]["medoid_index"] == 1
+        assert r.extra["u"] == pytest.approx(u1) and r.extra["region"]["first"] == 1
+        assert r.latency_s == pytest.approx(2.0)  # both stages
+    np.testing.assert_allclose(hi.waypoints, INITIAL[2])
+    assert not hi.extra["reconsidered"] and hi.extra["region"] is None and hi.latency_s == pytest.approx(1.0)
 
 
 def test_identical_samples_are_never_reconsidered():

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from scenes.synthetic import SyntheticConfig, generate_flight
+from synthetic import SyntheticConfig, generate_flight
 from tests.tiny_qwen import tiny_qwen_dir  # noqa: F401
 from vlm.finetune.recipe import (
     DataConfig,

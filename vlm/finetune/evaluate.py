@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planning.log import PredictionLog
 from scenes.frames import PlanningQuery
 from scenes.io import atomic_write_text, write_json
 from scenes.methods import Method
-from scenes.predlog import PredictionLog
 from scenes.records import PredictionRecord
 
 ScoreFn = Callable[[NDArray[np.float64], NDArray[np.float64]], Any]
@@ -117,10 +117,10 @@ def plan_deterministic(sampler: Any, queries: Sequence[PlanningQuery], predictio
     ``udav plan vlm`` does; records of other queries in the file are kept.
     """
     from vlm.runner import plan_queries
-    from vlm.udav import UdavConfig
+    from vlm.udav import UdavConfig, VlmMode
 
     cfg = UdavConfig(seed=seed, n=sampler.config.n)
-    plan_queries(sampler, queries, predictions, mode="deterministic", cfg=cfg, progress=progress)
+    plan_queries(sampler, queries, predictions, mode=VlmMode.DETERMINISTIC, cfg=cfg, progress=progress)
     method = str(Method.det(sampler.name))
     with PredictionLog(predictions) as log:
         found = [log.get((q.query_id, method)) for q in queries]

@@ -1,6 +1,6 @@
 # Demo: SegFormer with b0 sizes (3.7 M parameters), random init, trained on CPU on the
-# synthetic sample flight (scenes.synthetic defaults: 15 labelled 960x540 frames):
-#   python -c "from scenes.synthetic import SyntheticConfig, generate_flight; generate_flight('runs/sample_flight', SyntheticConfig())"
+# synthetic sample flight (synthetic defaults: 15 labelled 960x540 frames):
+#   python -c "from synthetic import SyntheticConfig, generate_flight; generate_flight('runs/sample_flight', SyntheticConfig())"
 #   udav segment train --config segformer-small --flight runs/sample_flight --out runs/seg-small
 # (--config takes a path or the name of a shipped example.) Relative paths written in a
 # config file resolve against the file's folder; --flight / --out against the working folder.

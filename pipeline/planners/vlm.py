@@ -1,0 +1,132 @@
+"""The VLM planner: Qwen2.5-VL (or a zero-shot sweep of families) deterministic / medoid / UDAV.
+
+Planned only with a backend (``planners.vlm.backend``: ``transformers`` in-process or
+``openai`` against vLLM servers); without one the report says how to add these rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from eval.labels import FamilyLabels
+from pipeline.planners.registry import PlanJob, PlannerSpec, ReportNote, test_queries
+from scenes.errors import ConfigError
+from scenes.io import tree_signature
+from vlm.udav import MODES, VlmMode
+
+VLLM_LINE = ("vllm serve Qwen/Qwen2.5-VL-7B-Instruct --limit-mm-per-prompt '{\"image\": 3}' "
+             "--mm-processor-kwargs '{\"max_pixels\": 602112}'")
+VLM_CONFIG_LINE = ("planners: {vlm: {backend: openai, config: {openai: {base_urls: "
+                   "[http://127.0.0.1:8000/v1]}}}}")
+DEFAULT_MODEL = "Qwen/Qwen2.5-VL-7B-Instruct"
+
+
+@dataclass(frozen=True)
+class VlmStage:
+    """``planners.vlm``: VLM planner rows (Qwen2.5-VL). ``backend: none`` skips them; the report
+    says how to add them.
+
+    ``config`` is a ``udav plan vlm`` config mapping (see ``vlm/configs/vllm.yaml``):
+    transformers / openai settings, sampler (pixel budget, convention, crop variant) and
+    udav (k, k_ref, taus, seed). ``modes`` picks deterministic (greedy), medoid and udav.
+    """
+
+    backend: Literal["none", "transformers", "openai"] = "none"
+    config: dict[str, Any] = field(default_factory=dict)
+    modes: tuple[str, ...] = (VlmMode.DETERMINISTIC.value, VlmMode.UDAV.value)
+    models: tuple[str, ...] = ()
+    """Zero-shot sweep: model adapters or ``config.models`` entries, each planned in every mode
+    (empty: the config's one model)."""
+    tau: float | None = None
+    """The threshold the report uses (default: the middle of the config's udav.taus)."""
+
+    def __post_init__(self) -> None:
+        for mode in self.modes:
+            if mode not in MODES:
+                raise ConfigError(f"unknown mode {mode!r}.", key="modes",
+                                  fix=f"use {', '.join(MODES)}")
+
+
+def vlm_modes(modes: tuple[str, ...]) -> list[str]:
+    """The modes to run: ``udav`` writes the medoid records too, so ``medoid`` beside it is dropped."""
+    return [m for m in modes if not (m == VlmMode.MEDOID and VlmMode.UDAV in modes)]
+
+
+def _plan_config(v: VlmStage) -> Any:
+    from scenes.config import from_dict
+    from vlm.plan import PlanVlmConfig
+
+    return from_dict(PlanVlmConfig, {**v.config, "backend": v.backend}, prefix="planners.vlm.config.")
+
+
+def check(cfg: Any) -> None:
+    from vlm.plan import sweep_configs
+
+    v = cfg.planners.vlm
+    vcfg = _plan_config(v)
+    if v.models:
+        try:
+            sweep_configs(vcfg, list(v.models))
+        except ConfigError as err:
+            raise ConfigError(str(err), key="planners.vlm.models") from None
+    if v.backend == "openai" and not vcfg.openai.base_urls:
+        raise ConfigError("backend 'openai' needs base URLs.", key="planners.vlm.config.openai.base_urls",
+                          fix="e.g. base_urls: ['http://127.0.0.1:8000/v1']")
+
+
+def jobs(ctx: Any) -> list[PlanJob]:
+    from vlm.plan import sweep_configs, vlm_planner
+
+    v = ctx.settings
+    vcfg = _plan_config(v)
+    _, queries = test_queries(ctx)
+    # one model, or every model of the zero-shot sweep in its own files (its own method names)
+    runs = sweep_configs(vcfg, list(v.models)) if v.models else {None: vcfg}
+    out = []
+    for model, mcfg in runs.items():
+        for mode in vlm_modes(tuple(v.modes)):
+            stem = f"vlm_{model}_{mode}" if model else f"vlm_{mode}"
+            def make(path: Path, _c: Any = mcfg, _m: str = mode) -> Any:
+                return vlm_planner(_c, path, mode=_m, n_queries=len(queries))  # type: ignore[arg-type]
+
+            out.append(PlanJob(make, queries, stem, mode if model is None else f"{model}/{mode}"))
+    return out
+
+
+def external(cfg: Any) -> list[Any]:
+    v = cfg.planners.vlm
+    sect = v.config.get(v.backend) or {}
+    return [[str(p), tree_signature(p)] for p in (sect.get("model"), sect.get("adapter"))
+            if p and Path(str(p)).exists()]
+
+
+def model_ids(v: VlmStage) -> dict[str, str]:
+    sect = v.config.get(v.backend, {})
+    ids = {"vlm": str(sect.get("model") or sect.get("model_path") or DEFAULT_MODEL)}
+    if v.models:
+        ids["vlm_sweep"] = ",".join(v.models)
+    return ids
+
+
+def tau(v: VlmStage, taus: list[float]) -> float | None:
+    if v.tau is not None and round(v.tau, 2) in taus:
+        return float(round(v.tau, 2))
+    return None
+
+
+def note(v: VlmStage) -> ReportNote | None:
+    if v.backend != "none":
+        return None
+    return ReportNote("Qwen2.5-VL rows", (
+        "The Qwen / UDAV rows need a VLM backend, and this run has none (planners.vlm.backend: none). "
+        "Serve the model on a GPU and add one line to the run config, then rerun: only the VLM, "
+        "score and report stages run again.",), f"{VLLM_LINE}\n# in the run config:\n{VLM_CONFIG_LINE}")
+
+
+SPEC = PlannerSpec(
+    name="vlm", settings=VlmStage, jobs=jobs, check=check, external=external,
+    enabled=lambda v: v.backend != "none", description=lambda v: f"Qwen2.5-VL via {v.backend}",
+    families={"qwen": FamilyLabels("Qwen", udav="UDAV", stem="vlm")}, swept=True, tau=tau,
+    model_ids=model_ids, note=note)

@@ -1,0 +1,345 @@
+"""The phases of :class:`registration.ugv_tracker.UgvTracker`, one at a time.
+
+A small scene with known answers: a 12 x 8 px vehicle (dark body, light deck) on a
+random textured ground, seen by a still or a shifting camera, so that the canvas
+geometry (scale 2, the seed at the canvas centre), the foreground, the candidates and
+the state after each verdict can be computed by hand. The last test follows the
+rendered vehicle over a real nadir photo when ../shared/realdata is there.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from registration.geometry import compose, invert
+from registration.ugv_tracker import UgvSeed, UgvTracker, UgvTrackerConfig, track_ugv
+from scenes.coords import apply_homography
+from scenes.errors import DataFormatError
+from tests._paths import REALDATA
+
+W, H = 200, 150
+VW, VH = 12, 8  # the vehicle's box, px
+EYE = np.eye(3)
+
+
+def _ground(w: int = W, h: int = H) -> NDArray[np.uint8]:
+    rng = np.random.default_rng(5)
+    g = cv2.GaussianBlur(rng.uniform(0, 255, (h, w, 3)).astype(np.float32), (0, 0), 1.5)
+    return np.clip((g - g.mean()) * 3 + 128, 0, 255).astype(np.uint8)
+
+
+GROUND = _ground()
+
+
+def _scene(x0: int, y0: int, ground: NDArray[np.uint8] = GROUND) -> NDArray[np.uint8]:
+    """The ground with the vehicle's top-left pixel at (x0, y0)."""
+    img = ground.copy()
+    img[y0:y0 + VH, x0:x0 + VW] = (25, 25, 35)
+    img[y0 + 2:y0 + VH - 2, x0 + 3:x0 + VW - 3] = (230, 225, 200)
+    return img
+
+
+def _centre(x0: float, y0: float) -> NDArray[np.float64]:
+    return np.array([x0 + (VW - 1) / 2, y0 + (VH - 1) / 2])
+
+
+def _seed(x0: int, y0: int, fid: str = "f0") -> UgvSeed:
+    return UgvSeed(fid, _centre(x0, y0), (float(VW), float(VH)))
+
+
+def _shift(dx: float, dy: float = 0.0) -> NDArray[np.float64]:
+    return np.array([[1.0, 0, dx], [0, 1, dy], [0, 0, 1]])
+
+
+class _Still:
+    """An appearance tracker that never reports a box (the other sources decide); every
+    instance is recorded with the box it was initialised on."""
+
+    made: list[_Still]
+
+    def init(self, image: NDArray[np.uint8], box: tuple[int, int, int, int]) -> None:
+        self.shape, self.box = image.shape, box
+
+    def update(self, image: NDArray[np.uint8]) -> tuple[bool, Any]:
+        return False, None
+
+
+def _factory() -> tuple[list[_Still], Any]:
+    made: list[_Still] = []
+
+    def make() -> _Still:
+        t = _Still()
+        made.append(t)
+        return t
+
+    return made, make
+
+
+def _started(x0: int = 60, y0: int = 60, config: UgvTrackerConfig | None = None
+             ) -> tuple[UgvTracker, list[_Still]]:
+    made, make = _factory()
+    tr = UgvTracker(config, make)
+    tr.init(_seed(x0, y0), _scene(x0, y0))
+    return tr, made
+
+
+# ------------------------------------------------------------------ init
+
+def test_init_sizes_the_canvas_and_reports_the_seed() -> None:
+    made, make = _factory()
+    tr = UgvTracker(UgvTrackerConfig(), make)
+    seed = _seed(60, 60)
+    obs = tr.init(seed, _scene(60, 60))
+    # the 12 px side becomes canvas_target_px = 24: scale 2, the vehicle box 24 x 16 canvas px
+    assert tr.k == 2.0 and (tr.bw, tr.bh) == (24, 16) and tr.size == 24.0
+    np.testing.assert_allclose(apply_homography(tr.A, seed.xy_px[None])[0], [127.5, 127.5])
+    assert np.array_equal(tr.pos, tr.centre) and tr.lost_for == 0 and not tr.vel.any()
+    assert len(tr.seed_bank) == 1 + len(tr.cfg.seed_angles_deg)
+    assert all(t.shape == (16, 24) for t in tr.seed_bank)
+    assert len(made) == 1 and made[0].shape == (256, 256, 3) and made[0].box == (116, 120, 24, 16)
+    assert len(tr.history) == 1 and np.array_equal(tr.history[0][1], EYE)
+    assert obs.ok and obs.confidence == 1.0 and obs.meta["seed"] == "box" and obs.meta["init"]
+    np.testing.assert_allclose(obs.xy_px, seed.xy_px, atol=1e-9)
+    # the canvas box (116, 120) - (140, 136) mapped back: a quarter pixel around the vehicle
+    assert obs.meta["box_px"] == [59.75, 59.75, 71.75, 67.75]
+
+
+def test_init_refuses_a_seed_without_texture_and_update_needs_init() -> None:
+    flat = np.full((H, W, 3), 128, np.uint8)
+    with pytest.raises(DataFormatError, match="no texture"):
+        UgvTracker(None, _factory()[1]).init(_seed(60, 60), flat)
+    with pytest.raises(RuntimeError, match="before init"):
+        UgvTracker(None, _factory()[1]).update("f1", _scene(60, 60), EYE)
+
+
+# ------------------------------------------------------------------ predict and the canvas
+
+def test_predict_moves_by_the_velocity_and_recentres_far_from_the_centre() -> None:
+    tr, _ = _started()
+    A0 = tr.A.copy()
+    tr.vel = np.array([2.0, -1.0])
+    pred, recentred = tr.predict()
+    assert not recentred and np.array_equal(pred, tr.centre + [2.0, -1.0]) and np.array_equal(tr.A, A0)
+    # 71 canvas px right of the centre (> 0.22 * 256): the canvas shifts to put it at the centre
+    tr.pos = tr.centre + [70.0, 0.0]
+    tr.vel = np.array([1.0, 0.0])
+    ground_before = apply_homography(invert(A0), (tr.pos + tr.vel)[None])[0]
+    pred, recentred = tr.predict()
+    assert recentred
+    np.testing.assert_allclose(pred, tr.centre, atol=1e-12)
+    np.testing.assert_allclose(tr.pos, tr.centre - [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(tr.A, compose(_shift(-71.0), A0), atol=1e-12)
+    # the same ground point, in seed px
+    np.testing.assert_allclose(apply_homography(invert(tr.A), pred[None])[0], ground_before, atol=1e-9)
+
+
+def test_to_canvas_removes_the_camera_motion() -> None:
+    """The camera pans by (+7, +3) px over a still vehicle: through H_seed_from_cur the frame
+    lands on the seed's canvas, the vehicle where the seed templates are."""
+    big = _ground(260, 200)
+    scene = _scene(90, 80, big)
+    f0, f1 = scene[20:20 + H, 20:20 + W], scene[23:23 + H, 27:27 + W]
+    made, make = _factory()
+    tr = UgvTracker(None, make)
+    tr.init(_seed(70, 60), f0)
+    tr.H_seed_from_cur = compose(tr.H_seed_from_cur, _shift(7, 3))
+    view = tr.to_canvas("f1", f1)
+    assert view.frame_id == "f1" and view.frame_wh == (W, H) and view.grey.shape == (256, 256)
+    np.testing.assert_array_equal(view.M, compose(tr.A, _shift(7, 3)))
+    x, y, w, h = tr.box_at(tr.centre)
+    diff = np.abs(view.grey[y:y + h, x:x + w].astype(np.float32) - tr.seed_bank[0])
+    assert diff.max() <= 1.0
+    # canvas row r is seed y (r - 127.5) / 2 + 63.5, frame-1 y 3 less: rows 0-5 lie above the frame
+    assert not view.valid[:6].any() and view.valid[6:].all()
+
+
+def test_foreground_is_the_moving_vehicle_against_the_median_background() -> None:
+    cfg = UgvTrackerConfig(background_lags=(2, 4, 6))
+    tr, _ = _started(30, 60, cfg)
+    # 8 px per frame: the lagged vehicles are 16 px apart, so no canvas pixel (bilinear) sees two
+    frames = [_scene(30 + 8 * t, 60) for t in range(8)]
+    view = tr.to_canvas("f7", frames[7])
+    assert tr.foreground(view) == (None, None)  # one frame of history: no background
+    tr.history.extend((frames[t], EYE.copy()) for t in (1, 2))
+    assert tr.foreground(view) == (None, None)  # lag 2 only: a background needs two lagged frames
+    tr.history.append((frames[3], EYE.copy()))
+    assert tr.foreground(view)[0] is not None  # lags 2 and 4
+    tr.history.extend((frames[t], EYE.copy()) for t in (4, 5, 6))
+    fg, bg_grey = tr.foreground(view)  # the background: median of frames 5, 3 and 1
+    assert fg is not None and bg_grey is not None and fg.shape == bg_grey.shape == (256, 256)
+    at = apply_homography(tr.A, _centre(86, 60)[None])[0]  # the vehicle in frame 7, canvas px
+    np.testing.assert_allclose(at, [239.5, 127.5])
+    x, y, w, h = tr.box_at(at)
+    assert fg[y:y + h, x:x + w].mean() > 0.8
+    outside = fg.copy()
+    outside[y - 2:y + h + 2, x - 2:x + w + 2] = False
+    assert not outside.any()  # the lagged vehicles are not in the median: no ghosts
+    ground = tr.to_canvas("g", GROUND)
+    assert np.abs(bg_grey.astype(int) - ground.grey.astype(int))[ground.valid].max() <= 1
+
+
+# ------------------------------------------------------------------ evidence, candidates, verdicts
+
+def test_evidence_gate_motion_and_level() -> None:
+    tr, _ = _started()
+    view = tr.to_canvas("f0", _scene(60, 60))
+    ev = tr.evidence(view, tr.centre, None, None)
+    assert ev.gate == 36.0 and not ev.moving and ev.level == 0.0 and len(ev.bank) == len(tr.seed_bank)
+    tr.vel = np.array([0.0, 1.0])
+    tr.lost_for = 10
+    tr.levels.extend([0.9, 0.7, 0.8])
+    tr.recent.appendleft(tr.seed_bank[:3])
+    ev = tr.evidence(view, tr.centre, None, None)
+    assert ev.gate == 56.0 and ev.moving and ev.level == pytest.approx(0.8)  # 36 + 2 px per lost frame
+    assert len(ev.bank) == len(tr.seed_bank) + 3
+    tr.lost_for = 40
+    ev = tr.evidence(view, tr.centre, None, None)
+    assert ev.gate == 96.0 and not ev.moving  # at most 4 sizes; coasting too long: no motion expected
+
+
+def _next_frame(tr: UgvTracker, dx: int = 4, dy: int = 2) -> tuple[Any, Any, NDArray[np.float64]]:
+    """The vehicle moved by (dx, dy) px (a still camera): the view, the evidence at the prediction,
+    and the true position on the canvas."""
+    pred, _ = tr.predict()
+    view = tr.to_canvas("f1", _scene(60 + dx, 60 + dy))
+    return view, tr.evidence(view, pred, None, None), tr.centre + [2.0 * dx, 2.0 * dy]
+
+
+def test_candidates_and_rank_put_the_verified_vehicle_first() -> None:
+    tr, _ = _started()
+    view, ev, truth = _next_frame(tr)
+    cands = tr.candidates(ev, False, None)
+    assert [c.source for c in cands if c is not None] == ["template", "prediction"]
+    template = cands[0]
+    assert template is not None and template.appearance > 0.95 and np.allclose(template.xy, truth, atol=0.5)
+    ranked = tr.rank(ev, cands)
+    assert ranked[0][0] == 1.0 and ranked[0][2].source == "template" and ranked[0][4] == ""
+    # a tracker box on the vehicle ties with the template: the tracker wins the tie
+    on = tr.candidates(ev, True, tr.box_at(truth))
+    ranked = tr.rank(ev, on)
+    assert ranked[0][2].source == "tracker" and ranked[0][3] == pytest.approx(ranked[1][3])
+    # a tracker box far outside the gate is rejected with the reason
+    far = tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre + [80.0, 0.0])))
+    (rejected,) = [s for s in far if s[2].source == "tracker"]
+    assert rejected[0] == 0.0 and "canvas px from the prediction (gate 36)" in rejected[4]
+    assert tr.rank(ev, [None, None]) == []
+
+
+def test_accept_moves_smooths_the_velocity_and_grows_the_bank() -> None:
+    tr, made = _started()
+    view, ev, truth = _next_frame(tr)
+    best = tr.rank(ev, tr.candidates(ev, False, None))[0]
+    before = tr.pos.copy()
+    obs = tr.accept(view, ev, best, {}, recentred=False)
+    assert np.array_equal(tr.pos, best[2].xy)
+    np.testing.assert_allclose(tr.vel, 0.35 * (best[2].xy - before))
+    assert len(made) == 2 and made[1].box == tr.box_at(tr.pos)  # the template won: the tracker restarts there
+    assert list(tr.levels) == [best[2].appearance]
+    assert len(tr.recent) == 1 and len(tr.recent[0]) == 1 + len(tr.cfg.bank_angles_deg)
+    assert obs.ok and obs.meta["winner"] == "template" and "reacquired" not in obs.meta
+    np.testing.assert_allclose(obs.xy_px, _centre(64, 62), atol=0.3)
+
+
+def test_accept_after_a_loss_is_a_reacquisition() -> None:
+    tr, made = _started()
+    tr.vel = np.array([0.5, 0.0])
+    tr.lost_for = 3
+    view, ev, _ = _next_frame(tr, 0, 0)
+    best = tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre)))[0]
+    assert best[2].source == "tracker"
+    obs = tr.accept(view, ev, best, {}, recentred=False)
+    assert obs.meta["reacquired"] and tr.lost_for == 0
+    assert np.array_equal(tr.vel, [0.5, 0.0])  # no velocity from a re-acquisition
+    assert len(made) == 2  # re-initialised although the tracker won
+    tr2, made2 = _started()
+    view, ev, _ = _next_frame(tr2, 0, 0)
+    tr2.accept(view, ev, tr2.rank(ev, tr2.candidates(ev, True, tr2.box_at(tr2.centre)))[0], {}, recentred=False)
+    assert len(made2) == 1  # tracking, and the tracker won: it keeps running
+
+
+def test_lose_and_coast_follow_the_prediction() -> None:
+    tr, made = _started()
+    view, ev, _ = _next_frame(tr)
+    tr.vel = np.array([1.0, 0.0])
+    tr.lost_for = 14
+    pred = tr.centre + [1.0, 0.0]
+    tr.lose(view, pred, [], {}, recentred=False)
+    assert tr.lost_for == 15 and np.array_equal(tr.vel, [1.0, 0.0])  # coast_frames lost: still moving
+    obs = tr.lose(view, pred, [], {}, recentred=False)
+    assert tr.lost_for == 16 and np.array_equal(tr.vel, [0.8, 0.0])  # lost > coast_frames: slowing down
+    assert np.array_equal(tr.pos, pred) and obs.status == "lost" and obs.confidence == 0.0
+    assert obs.reason == "no candidate inside the canvas; position is the motion-compensated prediction"
+    assert obs.meta["best_rejected"] is None and len(made) == 1
+    rejected = (0.0, 0.4, tr.rank(ev, tr.candidates(ev, False, None))[0][2], 0.35, "not the vehicle")
+    obs = tr.lose(view, pred, [rejected], {}, recentred=True)
+    assert obs.reason.startswith("not the vehicle; ") and obs.confidence == 0.35
+    assert obs.meta["best_rejected"] == "template" and len(made) == 2  # recentred: restarted
+    obs = tr.coast_outside(view, pred, np.array([-20.0, 5.0]), {})
+    assert obs.status == "lost" and "outside the frame ([-20.0, 5.0])" in obs.reason and tr.lost_for == 18
+
+
+# ------------------------------------------------------------------ update
+
+def test_update_follows_a_moving_vehicle_and_is_what_track_ugv_does() -> None:
+    n = 16
+    ids = [f"f{t}" for t in range(n)]
+    pos = [(40 + 3 * t, 50 + t) for t in range(n)]
+    imgs = {f: _scene(*p) for f, p in zip(ids, pos, strict=True)}
+    made, make = _factory()
+    tr = UgvTracker(None, make)
+    by_hand = {ids[0]: tr.init(_seed(*pos[0]), imgs[ids[0]])}
+    A0 = tr.A.copy()
+    for f in ids[1:]:
+        by_hand[f] = tr.update(f, imgs[f], EYE)
+        assert len(tr.history) == min(len(by_hand), max(tr.cfg.background_lags) + 1)
+    assert all(o.ok for o in by_hand.values()), [o.reason for o in by_hand.values() if not o.ok]
+    for f, p in zip(ids, pos, strict=True):
+        assert by_hand[f].xy_px is not None
+        assert np.abs(by_hand[f].xy_px - _centre(*p)).max() < 1.0
+    assert not np.array_equal(tr.A, A0)  # 45 px = 90 canvas px: the canvas was re-centred
+    np.testing.assert_allclose(tr.vel, [6.0, 2.0], atol=1.0)  # canvas px per frame
+    wrapped = track_ugv(ids, imgs.__getitem__, lambda a, b: EYE, _seed(*pos[0]), tracker_factory=_factory()[1])
+    for f in ids:
+        a, b = by_hand[f], wrapped[f]
+        assert a.status == b.status and a.reason == b.reason and a.confidence == b.confidence
+        assert a.xy_px is not None and b.xy_px is not None and np.array_equal(a.xy_px, b.xy_px)
+
+
+REAL = REALDATA / "drone_dataset_brighton_beach" / "images" / "DJI_0025.JPG"
+
+
+def test_update_over_a_real_photo_chains_the_registration() -> None:
+    """The rendered vehicle over a real nadir photo, the camera rotating and descending:
+    each update composes the registration into ``H_seed_from_cur``, and every ok position
+    is on the vehicle."""
+    from synthetic.ugv_sim import SimConfig, render_sequence
+
+    if not REAL.is_file():
+        pytest.skip(f"{REAL} not present (set UDAV_REALDATA to the shared realdata folder)")
+    photo = cv2.cvtColor(cv2.imread(str(REAL)), cv2.COLOR_BGR2RGB)
+    photo = np.asarray(cv2.resize(photo, (1400, 788), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    seq = render_sequence(photo, SimConfig(width=320, height=240, n_frames=30, seed=7, occlusion=False,
+                                           rotation_deg=10.0, zoom=0.8))
+    ids = seq.frame_ids
+    x0, y0, x1, y1 = seq.boxes_px[0]
+    seed = UgvSeed.from_box(ids[0], x0, y0, x1, y1)
+    tr = UgvTracker()
+    obs = {ids[0]: tr.init(seed, seq.load(ids[0]))}
+    for i in range(1, len(ids)):
+        obs[ids[i]] = tr.update(ids[i], seq.load(ids[i]), seq.true_H(ids[i - 1], ids[i]))
+        truth = compose(invert(seq.H_photo_from_frame[0]), seq.H_photo_from_frame[i])
+        np.testing.assert_allclose(tr.H_seed_from_cur, truth, rtol=1e-7, atol=1e-9)
+    assert np.mean([o.ok for o in obs.values()]) >= 0.8
+    for i, f in enumerate(ids):
+        bx0, by0, bx1, by1 = seq.boxes_px[i]
+        xy = obs[f].xy_px
+        assert xy is not None
+        if obs[f].ok:
+            assert bx0 - 1 <= xy[0] <= bx1 + 1 and by0 - 1 <= xy[1] <= by1 + 1, f"frame {i}: ok off the vehicle"
+    wrapped = track_ugv(ids, seq.load, seq.true_H, seed)
+    assert [(o.status, o.reason) for o in obs.values()] == [(wrapped[f].status, wrapped[f].reason) for f in ids]
