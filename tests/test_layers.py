@@ -1,6 +1,6 @@
-"""The import drawing of docs/ARCHITECTURE.md holds: every import (lazy ones inside functions
+"""The structure docs/ARCHITECTURE.md promises: every import (lazy ones inside functions
 too) goes from a package to a package of a strictly lower layer, so there is no circle and no
-arrow back up."""
+arrow back up; and no function of the packages runs over 120 lines without saying why."""
 
 from __future__ import annotations
 
@@ -50,3 +50,20 @@ def test_the_check_sees_real_imports() -> None:
     pairs = {(dst, f) for f, dst, _ in imports_of("pipeline")}
     assert ("baselines", "pipeline/run.py") in pairs and ("synthetic", "pipeline/run.py") in pairs
     assert {dst for _, dst, _ in imports_of("scenes")} <= {"scenes"}
+
+
+MAX_FUNCTION_LINES = 120
+
+
+def test_no_long_function_without_a_stated_reason() -> None:
+    """A function of the packages over 120 lines (def to last line) says why in its docstring
+    ("Long because ..."); state machines are small classes instead (docs/ARCHITECTURE.md)."""
+    long = []
+    for pkg in LAYER:
+        for path in sorted((REPO / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+                    if n > MAX_FUNCTION_LINES and "Long because" not in (ast.get_docstring(node) or ""):
+                        long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, "\n".join(long)
