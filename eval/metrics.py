@@ -16,6 +16,11 @@ Image 1 pixels:
 :func:`score_batch` scores Q pairs at once with a vectorised arc-length resampler and a
 (Q, m, m) broadcast distance tensor. Neither scipy nor evo offers a batched, ragged
 arc-length resampler or batched Chamfer/Hausdorff, hence the hand-written numpy below.
+
+Scores are per query: the batched code never lets one pair's numbers touch another's
+(each path's arc length is summed on its own, segment searches are keyed by path, and
+distances are elementwise), so a pair scores the same, bit for bit, alone or in any
+batch.
 """
 
 from __future__ import annotations
@@ -127,44 +132,87 @@ def _flatten(paths: Sequence[ArrayLike], name: str) -> tuple[NDArray[np.float64]
 
 @dataclass(frozen=True)
 class _Layout:
-    """Q ragged polylines laid end to end: points, offsets and per-path arc lengths."""
+    """Q ragged polylines laid end to end: points, offsets and per-path arc lengths.
 
-    flat: NDArray[np.float64]      # (P, 2) all points
-    offsets: NDArray[np.int64]     # (Q+1,) start index of each path
-    local: NDArray[np.float64]     # (P,) arc length of each point from its path's start
-    total: NDArray[np.float64]     # (Q,) path lengths
-    shift: NDArray[np.float64]     # (Q,) global abscissa offset of each path
-    global_s: NDArray[np.float64]  # (P,) strictly separated global abscissa
+    Nothing here mixes paths: each path's arc lengths are summed on their own (a
+    sequential cumulative sum per path, as :func:`scenes.trajectory.cumulative_arclength`
+    does), and the search key pairs a path's index with its own arc length, so a path's
+    resampled points do not depend, to the last bit, on the other paths of the batch
+    (a cumulative sum shared by the batch let one huge path move every later one).
+    """
+
+    flat: NDArray[np.float64]       # (P, 2) all points
+    offsets: NDArray[np.int64]      # (Q+1,) start index of each path
+    local: NDArray[np.float64]      # (P,) arc length of each point from its path's start
+    total: NDArray[np.float64]      # (Q,) path lengths (== local at each path's last point)
+    key: NDArray[np.complex128]     # (P,) path index + 1j * local: sorted lexicographically
+
+
+def _row_cumsum(seg: NDArray[np.float64], starts: NDArray[np.int64], nseg: NDArray[np.int64]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-path cumulative sums of ``seg``: path q owns ``seg[starts[q] : starts[q] + nseg[q]]``.
+
+    Returns ``(local, total)``: (P,) with 0 at each path's first point and the running
+    sum after it, and (Q,) sums. Paths are grouped by ``nseg`` rounded up to a power of
+    two, zero-padded to that width and summed with ``np.cumsum(axis=1)``: sequential
+    within a row, so bit-identical to ``np.cumsum`` of the path alone (a trailing
+    ``+ 0.0`` changes nothing), and never across rows.
+    """
+    q_count = len(starts)
+    local = np.zeros(int(starts[-1] + nseg[-1] + 1) if q_count else 0)
+    total = np.zeros(q_count)
+    if q_count == 0:
+        return local, total
+    width = np.left_shift(1, np.ceil(np.log2(nseg)).astype(np.int64))
+    for w in np.unique(width):
+        rows = np.flatnonzero(width == w)
+        k = np.arange(int(w))
+        idx = starts[rows, None] + k[None, :]                    # (R, w) into seg
+        inside = k[None, :] < nseg[rows, None]
+        vals = np.where(inside, seg[np.minimum(idx, len(seg) - 1)], 0.0)
+        cs = np.cumsum(vals, axis=1)
+        local[(idx + 1)[inside]] = cs[inside]
+        total[rows] = cs[:, -1]
+    return local, total
 
 
 def _layout(paths: Sequence[ArrayLike], name: str = "path") -> _Layout:
     flat, offsets = _flatten(paths, name)
     counts = np.diff(offsets)
-    starts, ends = offsets[:-1], offsets[1:] - 1
+    starts = offsets[:-1]
     step = np.diff(flat, axis=0)
     # hypot, not sqrt(dx^2 + dy^2): the squares underflow for tiny segments (scenes uses hypot)
-    seg = np.hypot(step[:, 0], step[:, 1])  # (P-1,), includes fake cross-path segments
-    seg[ends[:-1]] = 0.0                               # segment last(q) -> first(q+1) is not real
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    local = cum - np.repeat(cum[starts], counts)
-    # Per-path sums, not local[ends]: the global cumsum loses tiny lengths next to big ones.
-    total = np.add.reduceat(np.append(seg, 0.0), starts) if len(starts) else np.zeros(0)
-    # A gap of 1 px between paths keeps the global abscissa strictly separated per path.
-    shift = np.concatenate([[0.0], np.cumsum(total + 1.0)[:-1]])
-    return _Layout(flat, offsets, local, total, shift, local + np.repeat(shift, counts))
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd coordinates: inf, in their own row
+        seg = np.hypot(step[:, 0], step[:, 1])  # (P-1,), includes unused cross-path segments
+        local, total = _row_cumsum(seg, starts, counts - 1)
+    owner = np.repeat(np.arange(len(counts), dtype=np.float64), counts)
+    return _Layout(flat, offsets, local, total, _key(owner, local))
+
+
+def _key(row: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.complex128]:
+    """``row + 1j * s``, built part by part (``1j * inf`` would make the real part NaN)."""
+    key = np.empty(len(row), dtype=np.complex128)
+    key.real, key.imag = row, s
+    return key
 
 
 def _points_at(lay: _Layout, owner: NDArray[np.int64], t_local: NDArray[np.float64]
                ) -> NDArray[np.float64]:
-    """(T, 2) points at arc lengths ``t_local`` (T,) along paths ``owner`` (T,)."""
+    """(T, 2) points at arc lengths ``t_local`` (T,) along paths ``owner`` (T,).
+
+    The segment of each target is found by one ``searchsorted`` over the keys
+    ``path + 1j * arc length`` (numpy orders complex numbers lexicographically), which
+    compares a target only with points of its own path.
+    """
     starts, ends = lay.offsets[:-1][owner], lay.offsets[1:][owner] - 1
-    idx = np.searchsorted(lay.global_s, t_local + lay.shift[owner], side="right") - 1
+    idx = np.searchsorted(lay.key, _key(owner.astype(np.float64), t_local), side="right") - 1
     idx = np.clip(idx, starts, ends - 1)
     s0 = lay.local[idx]
-    seg_len = lay.local[idx + 1] - s0
-    w = np.where(seg_len > 0, (t_local - s0) / np.where(seg_len > 0, seg_len, 1.0), 0.0)
-    w = np.clip(w, 0.0, 1.0)[:, None]
-    return lay.flat[idx] * (1.0 - w) + lay.flat[idx + 1] * w
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        seg_len = lay.local[idx + 1] - s0
+        w = np.where(seg_len > 0, (t_local - s0) / np.where(seg_len > 0, seg_len, 1.0), 0.0)
+        w = np.clip(w, 0.0, 1.0)[:, None]
+        return lay.flat[idx] * (1.0 - w) + lay.flat[idx + 1] * w
 
 
 def resample_batch(paths: Sequence[ArrayLike], m: int = DEFAULT_M
@@ -173,7 +221,9 @@ def resample_batch(paths: Sequence[ArrayLike], m: int = DEFAULT_M
 
     Same result as :func:`scenes.trajectory.resample_polyline` per path (endpoints kept
     exactly; a zero-length path becomes ``m`` copies of its first point), computed with
-    one ``searchsorted`` over all paths' cumulative arc lengths laid end to end.
+    one ``searchsorted`` over all paths' points keyed by (path, own arc length). Each
+    path's result depends on that path alone, bit for bit, whatever else is in
+    ``paths`` (its position in the batch included).
 
     Args:
         paths: Q arrays of shape (N_q, 2), N_q >= 2, pixels.
@@ -186,7 +236,8 @@ def resample_batch(paths: Sequence[ArrayLike], m: int = DEFAULT_M
     q_count = len(lay.total)
     if q_count == 0:
         return np.zeros((0, m, 2)), np.zeros(0)
-    t_local = (lay.total[:, None] * np.linspace(0.0, 1.0, m)[None, :]).ravel()
+    with np.errstate(invalid="ignore"):  # inf * 0 for an overflowing path: NaN in its own row
+        t_local = (lay.total[:, None] * np.linspace(0.0, 1.0, m)[None, :]).ravel()
     owner = np.repeat(np.arange(q_count), m)
     out = _points_at(lay, owner, t_local).reshape(q_count, m, 2)
     starts, ends = lay.offsets[:-1], lay.offsets[1:] - 1
@@ -217,12 +268,23 @@ def densify_batch(paths: Sequence[ArrayLike], step_px: float = 1.0
     return _points_at(lay, owner, s), owner, s, lay.total
 
 
+def _distance(dx: NDArray[np.float64], dy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``sqrt(dx^2 + dy^2)`` element by element (in place on ``dx``).
+
+    Separate elementwise ufuncs, not ``einsum``: every output element is computed from its
+    own inputs by correctly rounded IEEE operations, so it cannot depend on where the pair
+    sits in the batch (vectorised and scalar tails of a fused reduction could differ).
+    """
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return np.sqrt(dx, out=dx)
+
+
 def _pairwise_scores(p: NDArray[np.float64], r: NDArray[np.float64]
                      ) -> tuple[NDArray[np.float64], ...]:
-    diff = p - r
-    pointwise = np.sqrt(np.einsum("qmk,qmk->qm", diff, diff))
-    dd = p[:, :, None, :] - r[:, None, :, :]             # (Q, m, m, 2)
-    d = np.sqrt(np.einsum("qabk,qabk->qab", dd, dd))      # (Q, m, m)
+    pointwise = _distance(p[..., 0] - r[..., 0], p[..., 1] - r[..., 1])          # (Q, m)
+    d = _distance(p[:, :, None, 0] - r[:, None, :, 0], p[:, :, None, 1] - r[:, None, :, 1])  # (Q, m, m)
     a_to_b, b_to_a = d.min(axis=2), d.min(axis=1)
     return (pointwise.mean(axis=1), pointwise[:, 1:-1].mean(axis=1),
             0.5 * (a_to_b.mean(axis=1) + b_to_a.mean(axis=1)),
@@ -240,7 +302,12 @@ def score_batch(preds: Sequence[ArrayLike], refs: Sequence[ArrayLike], m: int = 
         chunk: pairs per (chunk, m, m) distance tensor (bounds memory).
 
     Returns:
-        :class:`BatchScores` of (Q,) arrays, identical to :func:`score_pair` per pair.
+        :class:`BatchScores` of (Q,) arrays, equal to :func:`score_pair` per pair up to
+        floating-point rounding (``length_ratio`` exactly). Pair q's scores depend on
+        ``preds[q]`` and ``refs[q]`` alone, bit for bit: not on the other pairs, their
+        number, q's position or ``chunk``. Nothing is checked against a frame here:
+        coordinates beyond ~1e154 px overflow to inf in that pair's scores only
+        (:mod:`eval.scoring` marks such predictions invalid before they get here).
     """
     m = _check_m(m)
     if len(preds) != len(refs):
@@ -251,8 +318,9 @@ def score_batch(preds: Sequence[ArrayLike], refs: Sequence[ArrayLike], m: int = 
     p_all, p_len = resample_batch(preds, m)
     r_all, r_len = resample_batch(refs, m)
     parts: list[tuple[NDArray[np.float64], ...]] = []
-    for lo in range(0, len(p_all), chunk):
-        parts.append(_pairwise_scores(p_all[lo:lo + chunk], r_all[lo:lo + chunk]))
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd coordinates: inf in their own row
+        for lo in range(0, len(p_all), chunk):
+            parts.append(_pairwise_scores(p_all[lo:lo + chunk], r_all[lo:lo + chunk]))
     cols = [np.concatenate(c) if parts else np.zeros(0) for c in zip(*parts, strict=True)] \
         if parts else [np.zeros(0)] * 5
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):

@@ -8,6 +8,11 @@ errors are computed over valid rows (policy ``exclude``) or, with policy
 ``straight``, invalid rows are scored as the straight start-target segment. Which
 rows carry errors is the ``scored`` column, so statistics never have to know the
 policy.
+
+Scores are per query: a prediction with a coordinate that is not finite or
+lies more than :data:`FRAME_BOUND_MULTIPLE` frame diagonals outside its frame is
+``invalid`` with a reason saying which point (:func:`out_of_frame`), and a scored row
+whose errors are not finite is refused, never averaged over silently.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from eval.metrics import DEFAULT_M, METRICS, resample_batch, score_batch
+from eval.metrics import DEFAULT_M, METRICS, BatchScores, resample_batch, score_batch
 from scenes.errors import ConfigError, DataFormatError, MissingFileError
 from scenes.frames import parse_query_id
 from scenes.io import atomic_write_text, file_hash, iter_jsonl, read_json
@@ -41,6 +46,55 @@ PER_QUERY_COLUMNS: tuple[str, ...] = (
     "n_samples_valid", "dispersion_px", "source_file", "source_line",
 )
 """Columns of ``per_query.csv`` (traversability columns are appended when masks are given)."""
+
+FRAME_BOUND_MULTIPLE = 10.0
+"""A prediction point further than this many frame diagonals from its frame makes the
+prediction ``invalid`` (see :func:`out_of_frame`)."""
+
+MIN_FRAME_DIAGONAL_PX = 1000.0
+"""Floor of the estimated frame diagonal (a 960x540 frame's diagonal is 1101 px)."""
+
+FINITE_METRICS: tuple[str, ...] = METRICS[:5]
+"""Errors that every scored row must have finite (``length_ratio`` is NaN, and said in the
+notes, for a zero-length reference)."""
+
+
+def frame_box(ref_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(lo, hi, diagonal)``: a lower estimate of the frame a reference path lives in.
+
+    References carry no frame size, so the frame is estimated from below by the box
+    spanning the image origin (0, 0) and every reference point (a reference lies in its
+    frame, whose pixel coordinates start at the origin), its diagonal floored at
+    :data:`MIN_FRAME_DIAGONAL_PX`.
+    """
+    lo = np.minimum(ref_xy.min(axis=0), 0.0)
+    hi = np.maximum(ref_xy.max(axis=0), 0.0)
+    return lo, hi, max(float(np.hypot(*(hi - lo))), MIN_FRAME_DIAGONAL_PX)
+
+
+def out_of_frame(xy: np.ndarray, ref_xy: np.ndarray, what: str = "waypoint") -> str | None:
+    """Why ``xy`` (N, 2) cannot be a path in the frame of ``ref_xy``, or None if it can.
+
+    A point that is not finite, or lies further than :data:`FRAME_BOUND_MULTIPLE` times
+    the frame diagonal from the frame (:func:`frame_box`, estimated from the reference
+    because the records carry no frame size), is not a path in that image: its errors
+    would be astronomic (or overflow to inf) and say nothing about the method.
+    """
+    pts = np.asarray(xy, dtype=np.float64)
+    finite = np.isfinite(pts).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        return f"{what} {i} is not finite ({pts[i, 0]!r}, {pts[i, 1]!r})"
+    lo, hi, diag = frame_box(ref_xy)
+    outside = np.maximum(lo - pts, 0.0) + np.maximum(pts - hi, 0.0)  # per-axis distance to the box
+    dist = np.hypot(outside[:, 0], outside[:, 1])
+    bound = FRAME_BOUND_MULTIPLE * diag
+    if not (dist > bound).any():
+        return None
+    i = int(np.argmax(dist))
+    return (f"{what} {i} ({pts[i, 0]:.6g}, {pts[i, 1]:.6g}) is {dist[i]:.3g} px outside the frame, "
+            f"more than {FRAME_BOUND_MULTIPLE:g}x its diagonal ({diag:.0f} px, estimated from the "
+            "reference)")
 
 
 @dataclass(frozen=True)
@@ -140,11 +194,15 @@ def _straight(ref: ReferenceRecord) -> np.ndarray:
     return np.asarray([start, target], dtype=np.float64)
 
 
-def _dispersion(samples: list[np.ndarray | None] | None, m: int) -> tuple[int, int, float]:
-    """(K, valid K, mean pairwise D_T of the valid samples resampled to m; Eq. trajectory_distance)."""
+def _dispersion(samples: list[np.ndarray | None] | None, m: int, ref_xy: np.ndarray
+                ) -> tuple[int, int, float]:
+    """(K, valid K, mean pairwise D_T of the valid samples resampled to m; Eq. trajectory_distance).
+
+    A sample is valid when it is given and inside the frame bound (:func:`out_of_frame`).
+    """
     if not samples:
         return 0, 0, float("nan")
-    valid = [s for s in samples if s is not None]
+    valid = [s for s in samples if s is not None and out_of_frame(s, ref_xy) is None]
     if len(valid) < 2:
         return len(samples), len(valid), float("nan")
     xy, _ = resample_batch(valid, m)
@@ -181,6 +239,7 @@ def score_records(predictions: Sequence[SourcedPrediction], references: Iterable
     ref_paths: list[np.ndarray] = []
     notes: list[str] = []
     n_sub: dict[str, int] = {}
+    n_far: dict[str, int] = {}
     for method in methods:
         missing = 0
         for qid, ref in refs.items():
@@ -195,12 +254,19 @@ def score_records(predictions: Sequence[SourcedPrediction], references: Iterable
                 rec = None
             else:
                 rec = found.record
-                k, kv, disp = _dispersion(rec.samples, config.m)
+                k, kv, disp = _dispersion(rec.samples, config.m, ref.waypoints)
                 row.update(status=str(rec.status), reason=rec.reason or "", u_max=rec.u_max,
                            decision=rec.decision, latency_s=rec.latency_s, n_samples=k,
                            n_samples_valid=kv, dispersion_px=disp, source_file=str(found.path),
                            source_line=found.line)
             valid = rec is not None and rec.ok
+            if valid:
+                assert rec is not None and rec.waypoints is not None
+                why = out_of_frame(rec.waypoints, ref.waypoints)
+                if why is not None:
+                    valid = False
+                    row.update(status=str(Status.INVALID), reason=why)
+                    n_far[method] = n_far.get(method, 0) + 1
             row["valid"] = valid
             if valid:
                 assert rec is not None and rec.waypoints is not None
@@ -221,6 +287,10 @@ def score_records(predictions: Sequence[SourcedPrediction], references: Iterable
         if missing:
             notes.append(f"{method}: {missing} of {len(refs)} reference queries have no prediction; "
                          "counted invalid (status missing).")
+        if n_far.get(method):
+            notes.append(f"{method}: predictions with a point that is not finite or lies more than "
+                         f"{FRAME_BOUND_MULTIPLE:g}x the frame diagonal outside the frame: "
+                         f"{n_far[method]}; counted invalid (status invalid, the reason names the point).")
     for method, n in n_sub.items():
         notes.append(f"{method}: {n} invalid or missing predictions scored as the straight "
                      "start-target segment.")
@@ -231,6 +301,11 @@ def score_records(predictions: Sequence[SourcedPrediction], references: Iterable
             df[col] = np.nan
     scores = score_batch(pred_paths, ref_paths, config.m)
     scored = df["scored"].to_numpy(dtype=bool)
+    _refuse_non_finite(scores, df[scored], ref_paths)
+    undefined = np.isnan(scores.length_ratio)
+    if undefined.any():
+        notes.append(f"{int(undefined.sum())} scored rows have a zero-length reference: their length "
+                     "ratio is undefined (NaN) and not in the length-ratio statistics.")
     for name, values in scores.as_dict().items():
         filled = np.full(len(df), np.nan)
         filled[scored] = values
@@ -243,6 +318,34 @@ def score_records(predictions: Sequence[SourcedPrediction], references: Iterable
                  for m in methods}
     return ScoredRun(df, config, (config.policy_note(), *notes), producers=producers,
                      paths=tuple(row_paths))
+
+
+def _refuse_non_finite(scores: BatchScores, rows: pd.DataFrame, ref_paths: Sequence[np.ndarray]
+                       ) -> None:
+    """Raise when a scored row's errors are not finite (they would drop out of every mean).
+
+    Predictions are bounded by :func:`out_of_frame` first, so this is a reference (or a
+    straight substitute) too large for float64 distances; ``length_ratio`` may be NaN only
+    for a zero-length reference.
+    """
+    cols = scores.as_dict()
+    bad = np.zeros(len(rows), dtype=bool)
+    for name in FINITE_METRICS:
+        bad |= ~np.isfinite(cols[name])
+    ratio = cols["length_ratio"]
+    bad |= np.isinf(ratio)
+    for q in np.flatnonzero(np.isnan(ratio)).tolist():  # NaN is right only for a zero-length reference
+        bad[q] |= bool(np.any(ref_paths[q] != ref_paths[q][0]))
+    if not bad.any():
+        return
+    i = int(np.flatnonzero(bad)[0])
+    row = rows.iloc[i]
+    values = {k: float(cols[k][i]) for k in METRICS}
+    raise DataFormatError(
+        f"{int(bad.sum())} scored rows have errors that are not finite, first query "
+        f"{row['query_id']!r} method {row['method']!r}: {values}; their coordinates are too large "
+        "to score (a mean would silently skip them).",
+        fix="check the reference waypoints of that query (pixel coordinates of its frame)")
 
 
 def score_files(prediction_paths: Sequence[str | Path], reference_path: str | Path,
@@ -280,6 +383,19 @@ def read_per_query(path: str | Path) -> pd.DataFrame:
     for c in ("valid", "scored", "substituted"):
         if c in df.columns:
             df[c] = df[c].astype(str).str.lower().map({"true": True, "false": False}).fillna(False)
+    scored = df["scored"].to_numpy(dtype=bool)
+    for c in (*FINITE_METRICS, "length_ratio"):
+        if c not in df.columns:
+            continue
+        v = pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float)
+        bad = scored & (np.isinf(v) if c == "length_ratio" else ~np.isfinite(v))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise DataFormatError(
+                f"{int(bad.sum())} scored rows have {c} {float(v[i])!r} (not finite), first query "
+                f"{df['query_id'].iloc[i]!r} method {df['method'].iloc[i]!r} (line {i + 2}); a mean "
+                "would silently skip them.", path=path,
+                fix="re-run `udav score` (it marks far-out predictions invalid)")
     return df
 
 
