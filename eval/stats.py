@@ -18,7 +18,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats as sps
 
-from scenes.errors import DataFormatError
+from scenes.errors import ConfigError, DataFormatError
 
 COMBINED = "Combined"
 STAT_COLUMNS: tuple[str, ...] = ("mean", "std", "median", "p90", "p95", "n", "n_total", "valid_pct")
@@ -269,3 +269,73 @@ def method_values(per_query: pd.DataFrame, metric: str, methods: Mapping[str, st
     names = list(methods)
     df = per_query[per_query["scored"].astype(bool)]
     return {m: df.loc[df["method"] == m, metric].to_numpy(dtype=float) for m in names}
+
+
+SELECTIONS: tuple[str, ...] = ("ade-valid", "ade")
+"""How :func:`select_best` picks the best model (the first is the default)."""
+
+
+@dataclass(frozen=True)
+class ModelSelection:
+    """The best of several models, chosen on the queries they all answered validly.
+
+    Attributes:
+        best: the chosen method, or None (no model has a valid answer, or no query is shared).
+        select: "ade-valid" or "ade" (see :func:`select_best`).
+        metric: the error compared ("ade").
+        n_queries: queries of the compared models (the union of their query ids).
+        valid: method -> queries it answered validly (of ``n_queries``).
+        group: the models whose errors decided (``ade``: every model with a valid answer;
+            ``ade-valid``: those with the most valid answers).
+        shared: the query ids every model in ``group`` answered validly.
+        shared_means: method -> mean ``metric`` on ``shared``, for the models valid on all of
+            them (every model of ``group``).
+    """
+
+    best: str | None
+    select: str
+    metric: str
+    n_queries: int
+    valid: dict[str, int]
+    group: tuple[str, ...]
+    shared: tuple[str, ...]
+    shared_means: dict[str, float]
+
+
+def select_best(per_query: pd.DataFrame, methods: Sequence[str], *, metric: str = "ade",
+                select: str = "ade-valid") -> ModelSelection:
+    """Pick the best model on the queries the deciding models all answered validly.
+
+    ``ade``: the lowest mean ``metric`` on the queries every model with a valid answer
+    answered validly. Validity does not enter beyond fixing the query set, so a model
+    valid on a few easy queries can win on those (and shrinks the set for all).
+
+    ``ade-valid`` (the default): the most valid answers first, then the lowest mean
+    ``metric`` on the queries the models tied on that count all answered validly. An
+    invalid answer leaves the planner without a path, and per_query holds no error for it
+    under the default ``exclude`` policy, so no penalty can be priced from the scores
+    alone; ranking validity first means a model that fails more often is never best.
+
+    Ties on the mean go to the earlier method in ``methods``. Only rows with
+    ``valid == True`` count: straight-segment substitutes (policy ``straight``) do not.
+    """
+    if select not in SELECTIONS:
+        raise ConfigError(f"select {select!r} not in {SELECTIONS}.", key="select")
+    names = list(methods)
+    df = per_query[per_query["method"].isin(names)]
+    n_queries = int(df["query_id"].nunique())
+    ok = df[df["valid"].astype(bool) & np.isfinite(df[metric].to_numpy(dtype=float))]
+    wide = ok.pivot_table(index="query_id", columns="method", values=metric, aggfunc="first")
+    valid = {m: int(wide[m].notna().sum()) if m in wide.columns else 0 for m in names}
+    group = [m for m in names if valid[m] > 0]
+    if select == "ade-valid" and group:
+        top = max(valid[m] for m in group)
+        group = [m for m in group if valid[m] == top]
+    if not group:
+        return ModelSelection(None, select, metric, n_queries, valid, (), (), {})
+    shared_wide = wide[wide[group].notna().all(axis=1)]
+    shared = tuple(str(q) for q in shared_wide.index)
+    means = {m: float(shared_wide[m].mean()) for m in names
+             if len(shared) and m in shared_wide.columns and shared_wide[m].notna().all()}
+    best = min(group, key=lambda m: means[m]) if shared else None
+    return ModelSelection(best, select, metric, n_queries, valid, tuple(group), shared, means)

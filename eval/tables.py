@@ -24,7 +24,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from eval.stats import COMBINED, describe, holm, paired_table
+from eval.stats import (
+    COMBINED,
+    ModelSelection,
+    describe,
+    holm,
+    paired_compare,
+    paired_table,
+    select_best,
+)
 from scenes.errors import DataFormatError
 from scenes.io import atomic_write_text, dumps
 
@@ -664,52 +672,83 @@ def crop_ablation_table(per_query: pd.DataFrame, baseline: str, variants: Mappin
 
 
 def zeroshot_table(per_query: pd.DataFrame, models: Mapping[str, str],
-                   context: TableContext = TableContext(), *, metric: str = "ade", n_boot: int = 2_000,
-                   seed: int = 0) -> ScoreTable:
+                   context: TableContext = TableContext(), *, metric: str = "ade",
+                   select: str = "ade-valid", n_boot: int = 2_000, seed: int = 0) -> ScoreTable:
     """The model-selection table (paper Sec. VLM model): per model Valid %, ADE, Mid-ADE,
-    Chamfer, Hausdorff (means), P90 / P95 of ``metric``, and a paired Wilcoxon signed-rank
-    test of each model against the best one (lowest mean ``metric``) on the queries both
-    scored: two-sided p and Holm-adjusted one-sided p (H1: the best is lower).
+    Chamfer, Hausdorff (means over its scored rows), mean ``metric`` on the shared valid
+    queries, P90 / P95 of ``metric``, and a paired two-sided Wilcoxon signed-rank test of
+    each model against the best on the queries both answered validly, with the Holm
+    adjustment of those same two-sided p-values (so every Holm p >= its raw p).
+
+    The best model is chosen by :func:`eval.stats.select_best` on the queries the deciding
+    models all answered validly (their count is in the notes). ``select="ade-valid"``
+    (the default): most valid answers first, then the lowest mean ``metric`` on the shared
+    queries, so a model that parses only a few easy queries is never best; the scores
+    hold no error for an invalid answer to price a penalty with. ``select="ade"``: the
+    lowest mean ``metric`` on the queries every model with a valid answer answered validly.
 
     Args:
         models: method name -> display label, one row each (e.g. qwen_det -> "Qwen2.5-VL").
     """
     _require_methods(per_query, models)
-    means = {m: describe(_scored(per_query[per_query["method"] == m], metric))["mean"] for m in models}
-    finite = {m: v for m, v in means.items() if np.isfinite(v)}
-    best = min(finite, key=lambda m: finite[m]) if finite else None
-    tests: dict[str, tuple[int, float, float]] = {}
+    sel = select_best(per_query, list(models), metric=metric, select=select)
+    best = sel.best
+    wide = _wide_valid(per_query, metric)
+    tests: dict[str, tuple[int, float]] = {}
     if best is not None:
         for m in models:
-            if m == best:
+            if m == best or m not in wide.columns:
                 continue
-            try:
-                (c,) = paired_table(per_query, m, [best], metric=metric, n_boot=n_boot, seed=seed)
-            except DataFormatError:  # no query scored for both: no test
+            a, b = wide[m].to_numpy(), wide[best].to_numpy()
+            if not (np.isfinite(a) & np.isfinite(b)).any():  # no query valid for both: no test
                 continue
-            tests[m] = (c.n, c.p_two_sided, c.p_one_sided)
-    adj = dict(zip(tests, holm([t[2] for t in tests.values()]), strict=True)) if tests else {}
+            c = paired_compare(a, b, baseline_name=m, candidate_name=best, metric=metric,
+                               n_boot=n_boot, seed=seed)
+            tests[m] = (c.n, c.p_two_sided)
+    adj = dict(zip(tests, holm([t[1] for t in tests.values()]), strict=True)) if tests else {}
+    label = ERROR_METRICS.get(metric, metric)
+    shared_header = f"{label.removesuffix(' (px)')} on shared" + (" (px)" if label.endswith("(px)") else "")
     cols = (Column("Model", ""), Column("Valid", "{:.1f}%", "max"),
             *(Column(ERROR_METRICS[k], "{:.1f}", "min") for k in ("ade", "mid_ade", "chamfer", "hausdorff")),
+            Column(shared_header, "{:.1f}", "min"),
             Column("P90", "{:.1f}", "min"), Column("P95", "{:.1f}", "min"), Column("n paired", "{:d}"),
-            Column("p vs best", "{:.3g}"), Column("p Holm (best lower)", "{:.3g}"))
+            Column("p vs best (two-sided)", "{:.3g}"), Column("p Holm (two-sided)", "{:.3g}"))
     rows: list[list[Cell]] = []
-    for m, label in models.items():
+    for m, lab in models.items():
         g = per_query[per_query["method"] == m]
         d = describe(_scored(g, metric))
         t = tests.get(m)
-        rows.append([label + (" (best)" if m == best else ""), _valid_pct(g),
+        rows.append([lab + (" (best)" if m == best else ""), _valid_pct(g),
                      *(describe(_scored(g, k))["mean"] for k in ("ade", "mid_ade", "chamfer", "hausdorff")),
-                     d["p90"], d["p95"], None if t is None else t[0], None if t is None else t[1],
-                     None if t is None else float(adj[m])])
+                     sel.shared_means.get(m), d["p90"], d["p95"], None if t is None else t[0],
+                     None if t is None else t[1], None if t is None else float(adj[m])])
     cols_t = tuple(cols)
-    notes = [f"Best model: {models[best] if best else 'none (no scored prediction)'} (lowest mean "
-             f"{ERROR_METRICS.get(metric, metric)}). P90/P95 of {ERROR_METRICS.get(metric, metric)}.",
-             "Paired Wilcoxon signed-rank tests of each model against the best on the queries both "
-             "scored (scipy); Holm over the models; '--' where no query is shared."]
     return ScoreTable("zeroshot", "Zero-shot model selection (errors in pixels).", cols_t,
                       tuple(tuple(r) for r in rows), frozenset(_bold_best(rows, cols_t, [range(len(rows))])),
-                      (), context.notes(_n_line(per_query, list(models)), *notes))
+                      (), context.notes(_n_line(per_query, list(models)), *_zeroshot_notes(sel, models)))
+
+
+def _zeroshot_notes(sel: ModelSelection, models: Mapping[str, str]) -> list[str]:
+    label = ERROR_METRICS.get(sel.metric, sel.metric)
+    group = ", ".join(models[m] for m in sel.group) or "none"
+    rule = (f"most valid answers, then lowest mean {label} on the shared queries" if sel.select == "ade-valid"
+            else f"lowest mean {label} on the shared queries")
+    return [f"Best model: {models[sel.best] if sel.best else 'none (no shared valid query)'} "
+            f"(--select {sel.select}: {rule}).",
+            f"Shared valid queries: {len(sel.shared)} of {sel.n_queries}, those every one of {group} "
+            f"answered validly; '{label.removesuffix(' (px)')} on shared' is the mean there "
+            "('--' for a model not valid on all of them).",
+            f"ADE, Mid-ADE, Chamfer, Hausdorff and P90/P95 of {label} over each model's scored rows "
+            "(the validity policy above).",
+            "Paired Wilcoxon signed-rank tests (scipy), two-sided, of each model against the best on the "
+            "queries both answered validly; Holm over those same two-sided p-values; '--' where no "
+            "query is shared."]
+
+
+def _wide_valid(per_query: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """query_id x method table of ``metric`` over valid rows (NaN where invalid or missing)."""
+    df = per_query[per_query["valid"].astype(bool)]
+    return df.pivot_table(index="query_id", columns="method", values=metric, aggfunc="first")
 
 
 TABLES: dict[str, str] = {

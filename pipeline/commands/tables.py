@@ -7,7 +7,7 @@ from pathlib import Path
 
 from eval import tables as T
 from eval.scoring import load_scores
-from eval.stats import threshold_sweep
+from eval.stats import SELECTIONS, threshold_sweep
 from pipeline.guard import Output
 from scenes.errors import ConfigError
 from scenes.methods import HUMAN, MethodKind, families, medoids, sweep_of, try_parse
@@ -67,6 +67,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--baseline-label", default=None)
     p.add_argument("--nominal", default=None, help="crop/paired: method whose u_max defines the triggered subset")
     p.add_argument("--trigger-tau", type=float, default=None, help="crop/paired: u_max threshold of the subset")
+    p.add_argument("--select", choices=SELECTIONS, default=SELECTIONS[0],
+                   help="zeroshot table: how the best model is chosen, on the queries the deciding models "
+                   "all answered validly. ade-valid (default): most valid answers first, then lowest mean "
+                   "ADE on the queries the tied models all answered validly; an invalid answer gives the "
+                   "planner no path, so a model valid on only a few easy queries is never best. ade: "
+                   "lowest mean ADE on the queries every model with a valid answer answered validly "
+                   "(Valid %% only fixes that query set)")
     p.add_argument("--n-boot", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--name", default=None, help="output file stem (default: the table's name)")
@@ -127,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("no <family>_det or <family>_medoid_k<K> methods in the scores.", key="--scores",
                               fix="plan the models with `udav plan vlm --models ... --mode deterministic` "
                               "and score the predictions")
-        table = T.zeroshot_table(df, methods, ctx, n_boot=min(args.n_boot, 2_000), seed=args.seed)
+        table = T.zeroshot_table(df, methods, ctx, select=args.select, n_boot=min(args.n_boot, 2_000),
+                                 seed=args.seed)
     elif args.table == "physical":
         table = T.physical_table(df, methods, ctx, pathguide=args.pathguide, extra=extra)
     else:

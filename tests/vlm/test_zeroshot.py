@@ -71,6 +71,10 @@ def test_sweep_plans_scores_and_tables_several_models(sample_flight: Path, tmp_p
     assert "Qwen (deterministic) (best)" in [r["Model"] for r in data["rows"]]  # the only right frame
     assert [r["Valid"] for r in data["rows"] if r["Model"].startswith("smolvlm2")] == [0.0]  # 0-1 frame
     best = [r for r in data["rows"] if r["Model"].endswith("(best)")]
-    assert len(best) == 1 and best[0]["p vs best"] is None
+    assert len(best) == 1 and best[0]["p vs best (two-sided)"] is None
     others = [r for r in data["rows"] if r is not best[0] and r["n paired"] is not None]
-    assert others and all(0.0 <= r["p vs best"] <= 1.0 for r in others)
+    assert others and all(0.0 <= r["p vs best (two-sided)"] <= r["p Holm (two-sided)"] <= 1.0 for r in others)
+    assert "Shared valid queries:" in md and "--select ade-valid" in md
+    assert main(["tables", "--scores", str(scores), "--table", "zeroshot", "--select", "ade",
+                 "--out", str(tables), "--name", "zs_ade"]) == 0
+    assert "--select ade:" in (tables / "zs_ade.md").read_text()
