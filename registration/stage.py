@@ -31,7 +31,8 @@ from registration.store import (
     HOMOGRAPHIES,
     FrameSource,
     LinkLog,
-    cached_links,
+    existing_pairs,
+    load_cache,
     open_sequence,
     read_registration,
     write_registration,
@@ -47,12 +48,18 @@ UgvSource = Literal["auto", "csv", "labelme", "template", "track"]
 
 
 def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: SequenceConfig | None = None, *,
-                    use_masks: bool = True, progress: bool = True) -> tuple[SequenceRegistration, Path]:
+                    use_masks: bool = True, progress: bool = True,
+                    replace_fewer: bool = True) -> tuple[SequenceRegistration, Path]:
     """Register a flight (or image folder) into ``out_dir/homographies.json``.
 
     Links already in an existing output (or in the link log of a killed run) with the
-    same config hash are reused; every new link is appended to the log (O(1) per link),
-    which is compacted into ``homographies.json`` at the end.
+    same config hash are reused while both of their frames' files are unchanged (the same
+    signature: path, size and mtime, see :func:`registration.store.frame_signature`); the
+    links of a changed, replaced or vanished frame are registered anew. Every new link is
+    appended to the log (O(1) per link), which is compacted into ``homographies.json`` at
+    the end. ``replace_fewer=False`` (`udav register` without ``--force``) refuses, before
+    any work, a sequence with fewer consecutive pairs than the ``homographies.json`` it
+    would replace.
     Moving objects annotated in the flight's LabelMe files (``config.pair.moving_labels``)
     are masked out of matching when ``use_masks``. Each pair's motion model (affine or
     homography) is chosen from the photos' attitude metadata (``config.auto_motion_model``).
@@ -60,8 +67,11 @@ def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: Seque
     cfg = config or SequenceConfig()
     src = open_sequence(sequence_dir)
     out = Path(out_dir)
+    if not replace_fewer:
+        refuse_fewer_pairs(src, out / HOMOGRAPHIES, sequence_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cache = cached_links(out / HOMOGRAPHIES)
+    signatures = src.signatures()
+    cache, stale = load_cache(out / HOMOGRAPHIES, signatures)
 
     def mask(fid: str) -> NDArray[np.uint8] | None:
         lp = src.label_path(fid) if use_masks else None
@@ -70,17 +80,30 @@ def register_folder(sequence_dir: str | Path, out_dir: str | Path, config: Seque
         return moving_object_mask(lp, cfg.pair.moving_labels, dilate_px=cfg.pair.mask_dilate_px)
 
     attitudes = {fid: frame_attitude(src.sequence.frame(fid)) for fid in src.frame_ids}
-    with LinkLog(out) as log:
+    with LinkLog(out, signatures=signatures) as log:
         reg = register_sequence(src.frame_ids, src.load_grey, config=cfg, mask=mask, cache=cache,
                                 on_link=log.append, attitude=attitudes.get, size=src.size, progress=progress)
     reg = SequenceRegistration(reg.frame_ids, reg.frame_sizes, reg.links, reg.chains, reg.gaps,
                                reg.config_hash, {"sequence": str(sequence_dir), "name": src.name,
                                                  "reused_links": sum(1 for lk in reg.links
-                                                                     if cache.get(lk.key) is lk)},
+                                                                     if cache.get(lk.key) is lk),
+                                                 "stale_links": stale},
                                reg.skipped)
-    path = write_registration(out, reg, cfg)
+    path = write_registration(out, reg, cfg, signatures)
     log.remove()  # compacted into homographies.json
     return reg, path
+
+
+def refuse_fewer_pairs(src: FrameSource, existing: Path, sequence_dir: str | Path) -> None:
+    """Refuse (one line) to replace ``existing`` (a ``homographies.json``) with the
+    registration of ``src`` when that has fewer consecutive pairs."""
+    n_old = existing_pairs(existing)
+    n_new = max(len(src.frame_ids) - 1, 0)
+    if n_old is not None and n_new < n_old:
+        raise DataFormatError(f"holds {n_old} registered pairs; {sequence_dir} ({len(src.frame_ids)} frame(s)) "
+                              f"would replace them with {n_new} pairs.", path=existing,
+                              fix="check --sequence and --out (a shortened or wrong flight?), or pass --force "
+                                  "to replace it")
 
 
 def load_queries(queries: str | Path, *, index: int | None = 1) -> list[PlanningQuery]:

@@ -11,7 +11,8 @@
                 "details"}, ...],
      "links": [... the same for bridge / keyframe / skip2 links ...],
      "chains": [{"index", "frames", "drift_cycle_median_px", ...}],
-     "gaps": [{"before", "after", "reason"}], "summary": {...}}
+     "gaps": [{"before", "after", "reason"}], "summary": {...},
+     "frame_signatures": {frame_id: [path, size, mtime_ns] | null}}
 
 ``H_ref_from_cur`` maps pixels of ``cur_frame`` (the later frame) into ``ref_frame``.
 
@@ -19,12 +20,19 @@ While a sequence registers, every new link is appended to ``homographies.links.j
 (:class:`LinkLog`: one line per link, O(1) per link where rewriting the whole document
 grew quadratically with the sequence); a killed run resumes from it, and it is
 compacted into ``homographies.json`` and removed at the end.
+
+A link is reused only while both of its frames are the files it was computed from: every
+frame's signature (path relative to the sequence folder, size, mtime_ns -- the run
+contract's :func:`scenes.io.tree_signature`) is stored with the links (``frame_signatures``
+in ``homographies.json``, and on every line of the link log), and :func:`cached_links`
+drops the links of frames whose signature changed.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -43,12 +51,50 @@ LINK_LOG = "homographies.links.jsonl"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".webp")
 
 
-def write_registration(out_dir: str | Path, reg: SequenceRegistration, config: Any = None) -> Path:
-    """Write ``out_dir/homographies.json`` atomically."""
+Signature = list[Any]  # [path relative to the sequence folder, size, mtime_ns]
+
+
+def frame_signature(path: str | Path, root: str | Path | None = None) -> Signature | None:
+    """(path, size, mtime_ns) of a frame file, the path relative to ``root`` where it lies
+    inside (as :func:`scenes.io.tree_signature` signs a flight); None when it cannot be stat'ed."""
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    rel = str(p)
+    if root is not None:
+        try:
+            rel = str(p.relative_to(root))
+        except ValueError:
+            pass
+    return [rel, int(st.st_size), int(st.st_mtime_ns)]
+
+
+def write_registration(out_dir: str | Path, reg: SequenceRegistration, config: Any = None,
+                       signatures: Mapping[str, Signature | None] | None = None) -> Path:
+    """Write ``out_dir/homographies.json`` atomically (with the frames' ``signatures``, which
+    a later run compares before reusing a link)."""
     doc = reg.to_json()
     if config is not None:
         doc["config"] = to_jsonable(config)
+    if signatures is not None:
+        doc["frame_signatures"] = {f: signatures.get(f) for f in reg.frame_ids}
     return write_json(Path(out_dir) / HOMOGRAPHIES, doc)
+
+
+def existing_pairs(path: str | Path) -> int | None:
+    """The number of consecutive pairs in an existing ``homographies.json`` (None: none there
+    or unreadable)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / HOMOGRAPHIES
+    if not p.is_file():
+        return None
+    try:
+        return len(read_registration(p).consecutive())
+    except DataFormatError:
+        return None
 
 
 def read_registration(path: str | Path) -> SequenceRegistration:
@@ -64,28 +110,52 @@ def read_registration(path: str | Path) -> SequenceRegistration:
                               fix="re-run `udav register`") from None
 
 
-def cached_links(path: str | Path) -> dict[str, Link]:
+def cached_links(path: str | Path, signatures: Mapping[str, Signature | None] | None = None) -> dict[str, Link]:
     """Links of an existing ``homographies.json`` and of an unfinished run's link log, by
-    key (empty when absent or unreadable; the log's are the newer)."""
+    key (empty when absent or unreadable; the log's are the newer).
+
+    With ``signatures`` (frame id -> the frame file's signature now, see
+    :func:`frame_signature`), only links whose two frames were signed the same when the link
+    was computed are returned (:func:`load_cache` also counts the others).
+    """
+    return load_cache(path, signatures)[0]
+
+
+def load_cache(path: str | Path, signatures: Mapping[str, Signature | None] | None = None
+               ) -> tuple[dict[str, Link], int]:
+    """:func:`cached_links`, and how many cached links were dropped as stale (a frame of
+    theirs changed, is gone, or was not signed)."""
     p = Path(path)
     if p.is_dir():
         p = p / HOMOGRAPHIES
-    out: dict[str, Link] = {}
+    found: dict[str, tuple[Link, Mapping[str, Any]]] = {}
     if p.is_file():
         try:
-            out = {lk.key: lk for lk in read_registration(p).links}
-        except DataFormatError:
-            out = {}
+            obj = read_json(p, "registration (homographies.json)")
+            reg = SequenceRegistration.from_json(obj)
+            sigs = obj.get("frame_signatures") if isinstance(obj, dict) else None
+            doc_sigs: Mapping[str, Any] = sigs if isinstance(sigs, dict) else {}
+            found = {lk.key: (lk, doc_sigs) for lk in reg.links}
+        except (DataFormatError, KeyError, TypeError, ValueError):
+            found = {}
     log = p.parent / LINK_LOG
     if log.is_file():
         repair_torn_tail(log)
         try:
             for _, obj in iter_jsonl(log, "registration link log"):
                 lk = Link.from_json(obj)
-                out[lk.key] = lk
-        except (DataFormatError, KeyError, TypeError, ValueError):
+                sigs = obj.get("frame_signatures")
+                found[lk.key] = (lk, sigs if isinstance(sigs, dict) else {})
+        except (DataFormatError, KeyError, TypeError, ValueError, AttributeError):
             pass  # an unreadable log only costs recomputation
-    return out
+    if signatures is None:
+        return {k: lk for k, (lk, _) in found.items()}, 0
+
+    def fresh(lk: Link, was: Mapping[str, Any]) -> bool:
+        return all(signatures.get(f) is not None and was.get(f) == signatures.get(f) for f in (lk.ref, lk.cur))
+
+    out = {k: lk for k, (lk, was) in found.items() if fresh(lk, was)}
+    return out, len(found) - len(out)
 
 
 class LinkLog:
@@ -97,8 +167,10 @@ class LinkLog:
     is written.
     """
 
-    def __init__(self, out_dir: str | Path, fsync_every_s: float = 2.0) -> None:
+    def __init__(self, out_dir: str | Path, fsync_every_s: float = 2.0,
+                 signatures: Mapping[str, Signature | None] | None = None) -> None:
         self.path = Path(out_dir) / LINK_LOG
+        self.signatures = signatures
         self.fsync_every_s = fsync_every_s
         self._fh: IO[str] | None = None
         self._synced = time.monotonic()
@@ -113,7 +185,10 @@ class LinkLog:
     def append(self, link: Link) -> None:
         if self._fh is None:
             raise RuntimeError(f"LinkLog({self.path}) is not open: use it in a with block")
-        self._fh.write(dumps(link.to_json()) + "\n")
+        obj = link.to_json()
+        if self.signatures is not None:
+            obj["frame_signatures"] = {f: self.signatures.get(f) for f in (link.ref, link.cur)}
+        self._fh.write(dumps(obj) + "\n")
         self._fh.flush()
         self.appended += 1
         if time.monotonic() - self._synced >= self.fsync_every_s:
@@ -158,6 +233,11 @@ class FrameSource:
         from scenes.images import image_size
 
         return image_size(self.sequence.frame(frame_id).path)
+
+    def signatures(self) -> dict[str, Signature | None]:
+        """Frame id -> the signature of its file now (see :func:`frame_signature`)."""
+        root = self.sequence.root
+        return {f.frame_id: frame_signature(f.path, root) for f in self.sequence}
 
     def label_path(self, frame_id: str) -> Path | None:
         return None if self.flight is None else self.flight.label_path(frame_id)

@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "OUT/homographies.json: per pair the frame ids, H_ref_from_cur (3x3, maps the later frame's "
         "pixels into the earlier frame), inliers, RMSE, status ok/weak/failed and reason; plus bridges "
         "over failed pairs, keyframe links, chains, gaps and a drift estimate. Pairs already in OUT "
-        "with the same config hash are reused.")
+        "with the same config hash are reused while both of their frame files are unchanged (path, size, "
+        "mtime); a result with fewer pairs than OUT/homographies.json does not replace it without --force.")
     parser.add_argument("--sequence", required=True, type=Path, help="flight folder (frames.csv) or image folder")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--config", type=Path, default=None, help="YAML/JSON SequenceConfig (keys: pair, "
@@ -38,6 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-cycle-checks", action="store_true", help="no (t, t+2) cycle-consistency checks")
     parser.add_argument("--no-masks", action="store_true", help="do not mask LabelMe moving objects")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an existing homographies.json even with fewer pairs (e.g. a shortened flight)")
     parser.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "registration folder")])
 
 
@@ -69,8 +72,10 @@ def build_config(args: argparse.Namespace) -> SequenceConfig:
 def run(args: argparse.Namespace) -> int:
     cfg = build_config(args)
     reg, path = register_folder(args.sequence, args.out, cfg, use_masks=not args.no_masks,
-                                progress=not args.quiet)
-    print(f"wrote {path} (config {cfg.hash}; {reg.meta.get('reused_links', 0)} registrations reused)")
+                                progress=not args.quiet, replace_fewer=args.force)
+    stale = reg.meta.get("stale_links", 0)
+    print(f"wrote {path} (config {cfg.hash}; {reg.meta.get('reused_links', 0)} registrations reused"
+          + (f", {stale} not: their frames changed or are gone" if stale else "") + ")")
     for line in describe(reg):
         print(line)
     return 0
