@@ -30,16 +30,10 @@ PERTURBED = 3
 
 def _pairs(n: int = 40, seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Random-walk references (20-60 points) on a 960x540 frame and noisy 16-point
-    predictions (the benchmark's pairs)."""
-    rng = np.random.default_rng(seed)
-    preds, refs = [], []
-    for _ in range(n):
-        start = rng.uniform([0, 0], [960, 540])
-        ref = start + np.cumsum(rng.normal(0, 15, size=(int(rng.integers(20, 61)), 2)), axis=0)
-        pred = ref[np.linspace(0, len(ref) - 1, 16).astype(int)] + rng.normal(0, 25, size=(16, 2))
-        preds.append(pred)
-        refs.append(ref)
-    return preds, refs
+    predictions: the scoring benchmark's pairs."""
+    from benchmarks.scoring import make_pairs
+
+    return make_pairs(n, seed)
 
 
 def _far(v: float) -> np.ndarray:
