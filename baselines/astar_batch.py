@@ -234,7 +234,7 @@ def plan_flight(flight: Any, out: Any, settings: PlanSettings | None = None, *,
                 raise DataFormatError(f"frames {sorted(unknown)} are not in flight {fd.name!r}.",
                                       path=fd.root, fix="give frame ids listed in frames.csv")
             queries = [q for q in queries if q.frame_id in wanted]
-    from scenes.images import check_image_file
+    from ingest.validate import check_image_file
 
     planner = GridAStarPlanner(CostmapSource(costmap_dir, costmap_file), settings, family)
     sizes = {q.frame_id: check_image_file(q.image_path) for q in {q.frame_id: q for q in queries}.values()

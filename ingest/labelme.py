@@ -41,14 +41,14 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from ingest.validate import polyline_outside, shape_outside, validate_flight
+from ingest.validate import check_image_file, polyline_outside, shape_outside, validate_flight
 from ingest.writer import write_flight, write_labelme, write_ugv_csv
-from scenes.errors import DataFormatError, MissingFileError, ToolkitError
-from scenes.flight import FlightData, read_flight
+from scenes.errors import ConfigError, DataFormatError, MissingFileError, ToolkitError
+from scenes.flight import FlightData, inside_folder, read_flight
 from scenes.frames import Frame
-from scenes.images import check_image_file
-from scenes.io import atomic_write_bytes
+from scenes.io import atomic_write_bytes, read_json
 from scenes.labelme import LabelMeDoc, Shape, read_labelme
+from scenes.names import check_name
 from scenes.pathguides import MAX_INDEX, PathGuide, write_pathguides
 
 __all__ = [
@@ -62,6 +62,10 @@ __all__ = [
 ]
 
 DEFAULT_PATHGUIDE_PATTERN = "pathguide_{index}"
+PATTERN_FIX = ("the pattern is the literal PathGuide label with {index} where its number 1..5 goes "
+               "(case ignored, not a regular expression): --pathguide-pattern pathguide_{index} reads "
+               "pathguide_1 .. pathguide_5, --pathguide-pattern PG{index} reads PG1 .. PG5")
+_REGEX_CHARS = ("(", ")", "[", "]", "*", "+", "?", "|", "^", "$", "\\")
 UGV_SOURCE = "labelme"
 _UGV_TYPES = ("point", "rectangle", "circle")
 _PATHGUIDE_TYPES = ("linestrip", "line")
@@ -84,7 +88,9 @@ class LabelMeIngestConfig:
 
     Attributes:
         pathguide_pattern: the PathGuide label with ``{index}`` where its number 1..5 goes
-            (matched ignoring case), e.g. ``pathguide_{index}`` or ``PG{index}``.
+            (matched ignoring case), e.g. ``pathguide_{index}`` or ``PG{index}``. It is a literal
+            label, not a regular expression: a stray ``{`` or ``}``, or one of ``()[]*+?|^$\\``,
+            is refused (:class:`ConfigError`, key ``--pathguide-pattern``).
         ugv_label: the label of the UGV's point / rectangle / circle (case ignored).
         name: the flight name when the folder's images become a new flight (default: the
             output folder's name).
@@ -95,11 +101,21 @@ class LabelMeIngestConfig:
     name: str | None = None
 
     def __post_init__(self) -> None:
-        if self.pathguide_pattern.count("{index}") != 1:
-            raise DataFormatError(f"PathGuide pattern {self.pathguide_pattern!r} must hold "
-                                  "'{index}' exactly once.", fix="e.g. pathguide_{index}")
+        pattern = self.pathguide_pattern
+        problem = None
+        if not isinstance(pattern, str) or pattern.count("{index}") != 1:
+            problem = "must hold '{index}' exactly once"
+        elif "{" in (rest := pattern.replace("{index}", "")) or "}" in rest:
+            problem = "holds a '{' or '}' besides {index}"
+        elif any(c in rest for c in _REGEX_CHARS):
+            problem = "looks like a regular expression (it holds one of " + " ".join(_REGEX_CHARS) + ")"
+        if problem is not None:
+            raise ConfigError(f"PathGuide pattern {pattern!r} {problem}; nothing was written.",
+                              key="--pathguide-pattern", fix=PATTERN_FIX)
         if not self.ugv_label:
             raise DataFormatError("the UGV label must not be empty.")
+        if self.name is not None:
+            check_name(self.name, "flight name", key="--name")
 
     @property
     def regex(self) -> re.Pattern[str]:
@@ -275,6 +291,10 @@ def ingest_labelme(src: str | Path, flight: str | Path,
                               fix="pass the folder LabelMe saved the annotations in")
     created = not (root / "frames.csv").is_file()
     fd = None if created else read_flight(root)
+    if created:  # the flight's name names its folders in a run: checked before anything is written
+        check_name(cfg.name or root.resolve().name or "flight", "flight name", key="--name",
+                   fix="pass --name NAME, a plain name such as 'D1' (letters, digits, '-', '_' and '.', "
+                   "not first)")
     by_name, by_stem = ({}, {}) if fd is None else _frame_lookup(fd)
     sizes: dict[str, tuple[int, int]] = {}
     problems: list[str] = []
@@ -298,7 +318,17 @@ def ingest_labelme(src: str | Path, flight: str | Path,
                 continue
             size: tuple[int, int] | None = _frame_size(fd, fid, sizes)
         else:
-            if doc.image_path is not None and doc.image_path.is_file():
+            outside = doc.image_path is not None and not _inside(src, p)
+            if outside and doc.image_data is None:
+                problems.append(f"{p}: imagePath {_raw_image_path(p)!r} lies outside the LabelMe folder "
+                                f"{src}, so its image is not copied into the new flight. Fix: put the "
+                                "images beside the JSONs (imagePath = the file name, as LabelMe's Open "
+                                "Dir saves it), or ingest into an existing flight whose frames.csv "
+                                "lists the frames")
+                continue
+            if outside:
+                image = None  # the embedded imageData becomes the frame; the outside file is not read
+            elif doc.image_path is not None and doc.image_path.is_file():
                 image = doc.image_path
             elif doc.image_data is None:
                 problems.append(f"{p}: its image {doc.image_path} is missing and none is embedded, "
@@ -318,10 +348,50 @@ def ingest_labelme(src: str | Path, flight: str | Path,
         entries.append(_Entry(doc, fid, tuple(classes), ugv, tuple(guides), image))
     if problems:
         raise LabelMeEntriesError(src, problems)
+    if fd is not None:
+        _refuse_wipe(fd, entries, cfg, src)
 
     if fd is None:
         fd = _create_flight(root, entries, cfg)
     return _write(fd, entries, cfg, created, len(paths))
+
+
+def _raw_image_path(json_path: Path) -> str:
+    raw = read_json(json_path, "LabelMe JSON")
+    value = raw.get("imagePath") if isinstance(raw, dict) else None
+    return value if isinstance(value, str) else ""
+
+
+def _inside(src: Path, json_path: Path) -> bool:
+    """Whether the ``imagePath`` of ``json_path`` (a JSON of the LabelMe folder ``src``) names a file
+    inside ``src``: as written, without ``..`` steps climbing out (a symbolic link inside the folder
+    counts as inside, as for a flight's frames); an absolute path only when it lies inside ``src``."""
+    value = _raw_image_path(json_path).replace("\\", "/")
+    if not value:
+        return True
+    if Path(value).is_absolute():
+        return Path(os.path.normpath(value)).is_relative_to(os.path.abspath(src))
+    return inside_folder(json_path.parent, value) is not None
+
+
+def _refuse_wipe(fd: FlightData, entries: list[_Entry], cfg: LabelMeIngestConfig, src: Path) -> None:
+    """Refuse an ingest that would drop a flight's PathGuides and put none in their place.
+
+    When no shape of the folder matches the PathGuide pattern, the frames it replaces would lose
+    their guides (and their line strips would become class shapes): a wrong --pathguide-pattern,
+    not an intention. Nothing is written then."""
+    if any(e.guides for e in entries):
+        return
+    dropped = {e.frame_id: len(fd.pathguides[e.frame_id]) for e in entries if fd.pathguides.get(e.frame_id)}
+    if not dropped:
+        return
+    strips = sorted({s.label.strip() for e in entries for s in e.classes if s.shape_type in _PATHGUIDE_TYPES})
+    seen = f" (line-strip labels in the folder: {', '.join(repr(x) for x in strips[:6])})" if strips else ""
+    raise DataFormatError(
+        f"no shape matches the PathGuide pattern {cfg.pathguide_pattern!r}{seen}, so ingesting would "
+        f"replace the {sum(dropped.values())} PathGuide(s) of {len(dropped)} frame(s) in "
+        f"{fd.root / 'pathguides.json'} with none; nothing was written.", path=src,
+        fix=PATTERN_FIX + "; to delete a frame's guides on purpose, edit pathguides.json")
 
 
 def _create_flight(root: Path, entries: list[_Entry], cfg: LabelMeIngestConfig) -> FlightData:

@@ -28,15 +28,28 @@ from pathlib import Path
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from PIL import Image, ImageFile, UnidentifiedImageError
 from tqdm import tqdm
 
-from scenes.errors import ConfigError, DataFormatError
+from scenes.errors import ConfigError, DataFormatError, MissingFileError
 from scenes.flight import FlightData
-from scenes.images import check_image_file, wxh
+from scenes.images import imread_unchanged, one_line, undecodable, wxh
 from scenes.labelme import LabelMeDoc, Shape, read_labelme
 
-__all__ = ["FlightReport", "polyline_outside", "shape_outside", "validate_flight"]
+__all__ = ["FlightReport", "check_image_file", "polyline_outside", "shape_outside", "validate_flight"]
 
+
+
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_JPEG_EOI = b"\xff\xd9"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_PNG_IEND = b"IEND\xaeB`\x82"  # chunk type + its fixed CRC: the last 8 bytes of every PNG
+#: How many bytes at the end of a file are read to find the end marker.
+_TAIL_BYTES = 4096
+#: Bytes some copy tools and cameras pad a file with after its end marker.
+_PADDING = b"\x00 \t\r\n"
+
+_FRAME_FIX = "re-copy the frame from the source (this copy is incomplete) or drop it from frames.csv"
 
 
 @dataclass(frozen=True)
@@ -57,6 +70,90 @@ class FlightReport:
     n_labels: int
     n_pathguides: int
     notes: tuple[str, ...] = ()
+
+
+# ------------------------------------------------------------------------------ images
+
+
+def check_image_file(path: str | Path) -> tuple[int, int]:
+    """(height, width) of an image file, refusing empty, undecodable and truncated files.
+
+    JPEG and PNG (recognised by their magic bytes, not the suffix) are checked without
+    decoding the pixels: the size comes from the header (Pillow) and completeness from
+    the end marker, which must close the file -- JPEG's EOI ``FF D9``, PNG's ``IEND``
+    chunk -- after stripping trailing zero bytes and whitespace. Only when the marker is
+    missing (a vendor trailer after the image, or long padding) is the file decoded in
+    full with Pillow, which then tells a complete image from a truncated one. Other
+    formats are decoded in full with :func:`scenes.images.imread_unchanged`.
+
+    Why by hand: neither library refuses a truncated JPEG up front. ``cv2.imread``
+    decodes it with the missing rows grey and only a libjpeg warning on stderr, and
+    Pillow's ``Image.open`` reads just the header; refusing it needs a full decode
+    (``Image.load``, and only while ``ImageFile.LOAD_TRUNCATED_IMAGES`` is off). Reading
+    the end marker costs O(1) per file instead of decoding 800 4K frames. A file whose
+    pixel data is damaged in the middle but whose end is intact is not detected.
+
+    The size is the stored one, before any EXIF orientation: no reader of the pipeline
+    rotates (:func:`read_rgb`, :func:`read_grey` and :func:`imread_unchanged` all decode
+    through ``_decode`` with EXIF orientation ignored), so this is the size every stage sees.
+
+    Raises:
+        MissingFileError: ``path`` is not a file.
+        DataFormatError: empty, undecodable or truncated (naming the file and the fix).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "image", "check the frames folder and frames.csv")
+    n_bytes = path.stat().st_size
+    if n_bytes == 0:
+        raise DataFormatError("empty image file (0 bytes).", path=path, fix=_FRAME_FIX)
+    with path.open("rb") as fh:
+        head = fh.read(8)
+        fh.seek(max(n_bytes - _TAIL_BYTES, 0))
+        tail = fh.read()
+    if head.startswith(_JPEG_MAGIC):
+        return _check_marked(path, n_bytes, tail, "JPEG", _JPEG_EOI, "end-of-image marker FF D9")
+    if head.startswith(_PNG_MAGIC):
+        return _check_marked(path, n_bytes, tail, "PNG", _PNG_IEND, "IEND chunk")
+    return _decode_size(path)
+
+
+def _check_marked(path: Path, n_bytes: int, tail: bytes, fmt: str, marker: bytes,
+                  marker_name: str) -> tuple[int, int]:
+    has_marker = tail.rstrip(_PADDING).endswith(marker)
+
+    def truncated(why: str) -> DataFormatError:
+        return DataFormatError(
+            f"truncated {fmt} ({n_bytes} bytes): it does not end with the {marker_name} "
+            f"(last bytes {tail[-8:].hex(' ')}) and does not decode ({why}).",
+            path=path, fix=_FRAME_FIX)
+
+    try:
+        with Image.open(path) as img:
+            width, height = img.size
+            if not has_marker:  # a trailer after the image, or a truncated file: decode
+                if ImageFile.LOAD_TRUNCATED_IMAGES:  # Pillow told to pad: it cannot tell
+                    raise OSError("ImageFile.LOAD_TRUNCATED_IMAGES is set, so Pillow pads "
+                                  "missing data")
+                img.load()
+    except Image.DecompressionBombError:  # huge but maybe fine: let OpenCV decide
+        return _decode_size(path)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+        if has_marker:
+            raise DataFormatError(f"cannot decode the {fmt} header ({one_line(err)}).",
+                                  path=path, fix="re-export the frame as PNG or JPEG") from None
+        raise truncated(f"Pillow: {one_line(err)}") from None
+    # Pillow may decode what the pipeline's reader refuses (OpenCV wants PNG's IEND chunk)
+    if not has_marker and imread_unchanged(path) is None:
+        raise truncated("OpenCV cannot decode it")
+    return height, width
+
+
+def _decode_size(path: Path) -> tuple[int, int]:
+    img = imread_unchanged(path)
+    if img is None:
+        raise undecodable(path)
+    return int(img.shape[0]), int(img.shape[1])
 
 
 # ------------------------------------------------------------------------------ geometry

@@ -53,6 +53,10 @@ __all__ = ["PROGRESS_FILE", "VideoIngestConfig", "VideoIngestResult", "ingest_vi
 
 #: The resume log of an ingest, inside the flight folder.
 PROGRESS_FILE = ".ingest-video.jsonl"
+#: Highest --fps: no camera records faster (slow-motion modes reach 960 frames/s).
+MAX_FPS = 1000.0
+#: Highest --every: a million frames is over nine hours of 30 frames/s video.
+MAX_EVERY = 1_000_000
 _MP4_SUFFIXES = (".mp4", ".mov", ".m4v", ".3gp")
 _FIX_UNREADABLE = ("check that the file plays, or re-encode it, e.g. "
                    "`ffmpeg -i IN -c:v libx264 -crf 18 OUT.mp4`")
@@ -90,10 +94,12 @@ class VideoIngestConfig:
         if self.every is not None and self.fps is not None:
             raise DataFormatError(f"give every ({self.every}) or fps ({self.fps}), not both.",
                                   fix="keep every N-th frame (--every) or sample a rate (--fps)")
-        if self.every is not None and (isinstance(self.every, bool) or self.every < 1):
-            raise DataFormatError(f"every must be an integer >= 1, got {self.every!r}.")
-        if self.fps is not None and not (math.isfinite(self.fps) and self.fps > 0):
-            raise DataFormatError(f"fps must be a positive number, got {self.fps!r}.")
+        if self.every is not None and (isinstance(self.every, bool) or not 1 <= self.every <= MAX_EVERY):
+            raise DataFormatError(f"every must be an integer in 1..{MAX_EVERY}, got {self.every!r}.",
+                                  fix="e.g. every=10")
+        if self.fps is not None and not (math.isfinite(self.fps) and 0 < self.fps <= MAX_FPS):
+            raise DataFormatError(f"fps must be a number in 0 < fps <= {MAX_FPS:g}, got {self.fps!r}.",
+                                  fix="e.g. fps=2")
         if not (math.isfinite(self.start_s) and self.start_s >= 0):
             raise DataFormatError(f"start must be >= 0 seconds, got {self.start_s!r}.")
         if self.end_s is not None and not (math.isfinite(self.end_s) and self.end_s > self.start_s):
@@ -372,6 +378,12 @@ def _decode(cap: Any, cfg: VideoIngestConfig, root: Path, log: Path, done: dict[
                 # the first frame past (sample time - half a frame): ties go to the later frame
                 keep = t + tol_s > next_t + 1e-9
                 if keep:
+                    # a jump in the time stamps skips whole steps at once (a loop of one step
+                    # at a time would not end for a gap of hours); the last few go one by one
+                    # so the sample times stay those of the plain loop
+                    behind = math.floor((t + tol_s - next_t) / step) - 2
+                    if behind > 0:
+                        next_t += behind * step
                     while next_t + 1e-9 < t + tol_s:
                         next_t += step
             n_in_window += 1
@@ -403,9 +415,9 @@ def _decode(cap: Any, cfg: VideoIngestConfig, root: Path, log: Path, done: dict[
 def _finalise(root: Path, video: Path, cfg: VideoIngestConfig, done: dict[str, dict[str, Any]],
               telemetry: Telemetry | None, tol_s: float, n_written: int, srt: str | Path | None,
               note: str) -> VideoIngestResult:
+    from ingest.validate import check_image_file
     from ingest.writer import write_flight
     from scenes.flight import read_flight
-    from scenes.images import check_image_file
 
     recs = sorted(done.values(), key=lambda r: int(r["index"]))
     if telemetry is not None:

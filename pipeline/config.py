@@ -13,6 +13,7 @@ from typing import Any, Literal
 from pipeline.planners.registry import check_run_config, planners_from_mapping, planners_type
 from scenes.config import from_dict, load_mapping
 from scenes.errors import ConfigError
+from scenes.names import check_name
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,12 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
         if fl.test_fraction is not None and not 0.0 < fl.test_fraction < 1.0 and fl.n_test_frames is None:
             raise ConfigError(f"test_fraction {fl.test_fraction} is not in (0, 1).",
                               key=f"{key}.test_fraction", path=path)
-        nm = fl.name or (_flight_json_name(fl.path) if fl.path else f"S{i + 1}")
+        if fl.name is not None:
+            nm = check_name(fl.name, "flight name", key=f"{key}.name", path=path)
+        elif fl.path is not None:  # the flight's own name (flight.json), else its folder's
+            nm = _flight_json_name(fl.path, f"{key}.name")
+        else:
+            nm = f"S{i + 1}"
         if nm in names:
             raise ConfigError(f"two flights are named {nm!r}.", key=f"{key}.name", path=path,
                               fix="give each flight a distinct 'name'")
@@ -145,13 +151,24 @@ def validate_sections(cfg: RunConfig, path: Path | None) -> None:
     from_dict(SequenceConfig, dict(cfg.registration), path=path, prefix="registration.")
 
 
-def _flight_json_name(root: Path) -> str:
+def _flight_json_name(root: Path, key: str) -> str:
+    """The name a flight folder gives itself: ``flight.json``'s ``name``, else the folder's name.
+
+    It becomes a folder of the run (``data/<name>``, ``register/<name>``, ...), so it is checked
+    now (:func:`scenes.names.check_name`): ``--dry-run`` refuses a name that is a path too."""
     import json
 
     try:
-        return str(json.loads((root / "flight.json").read_text(encoding="utf-8")).get("name") or root.name)
+        meta = json.loads((root / "flight.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return root.name  # the data stage reports a broken flight.json with its own message
+        meta = None  # the data stage reports a broken flight.json with its own message
+    name = meta.get("name") if isinstance(meta, dict) else None
+    if name is None or name == "":
+        return check_name(root.name, "flight folder name", path=root,
+                          fix=f"set 'name' in {root / 'flight.json'} or '{key}' in the run config")
+    return check_name(name, "flight name", path=root / "flight.json",
+                      fix="set 'name' in flight.json to a plain name such as 'D1' (letters, digits, '-', "
+                      "'_' and '.', not first); it names the flight's folders in the run")
 
 
 def load_run_config(path: str | Path, *, out_dir: str | Path | None = None) -> RunConfig:

@@ -147,7 +147,7 @@ def physical_section(d: ReportData) -> Section:
 
 
 def _frame_diagonal(fd: Any) -> float:
-    from scenes.images import check_image_file
+    from ingest.validate import check_image_file
 
     h, w = check_image_file(fd.sequence.frame(fd.frame_ids[0]).path)
     return float(np.hypot(w, h))

@@ -28,13 +28,14 @@ from typing import Any
 
 from pipeline.config import RunConfig
 from pipeline.guard import check_output
+from pipeline.inputs import flight_signatures, local_inputs
 from pipeline.layout import RunLayout
 from pipeline.planners.registry import PlannerSpec, run_planner, specs, test_queries
 from pipeline.planners.registry import model_ids as planner_model_ids
 from pipeline.report_stage import stage_report
 from pipeline.stages import WHOLE, Stage, StageContext, StageOutcome, outcomes_json, run_stages
 from scenes.errors import ConfigError, DataFormatError
-from scenes.io import to_jsonable, tree_signature, write_json
+from scenes.io import to_jsonable, write_json
 from scenes.locks import output_lock
 from scenes.manifest import build_manifest
 from scenes.methods import Method
@@ -71,18 +72,6 @@ def stage_data(ctx: StageContext) -> dict[str, Any]:
                             "annotated": sum(1 for f in fd.frame_ids if f in fd.pathguides)}
     write_json(ctx.out.flights_json, {"flights": flights})
     return summary
-
-
-def flight_signatures(cfg: RunConfig) -> list[Any]:
-    """What the data stage reads outside the run folder: (path, size, mtime) of every file of
-    each real flight, so editing a flight's labels or frames changes every stage's key."""
-    return [[str(fl.path), tree_signature(fl.path)] for fl in cfg.flights if fl.path is not None]
-
-
-def local_inputs(*paths: Any) -> list[Any]:
-    """Signatures of the local files or folders among ``paths`` (a classes file, pretrained
-    weights, a VLM or adapter folder); Hub ids and None enter the key through the config."""
-    return [[str(p), tree_signature(p)] for p in paths if p and Path(str(p)).exists()]
 
 
 def stage_split(ctx: StageContext) -> dict[str, Any]:

@@ -113,7 +113,8 @@ def load_queries(queries: str | Path, *, index: int | None = 1) -> list[Planning
     ``index`` keeps the PathGuides with that index (1 = the forward route the UGV then
     drove); None keeps all.
     """
-    from scenes.flight import flight_of_pathguides, is_pathguides_file, read_flight
+    from ingest.pathguides import flight_of_pathguides, is_pathguides_file
+    from scenes.flight import read_flight
 
     q = Path(queries)
     if q.is_dir():

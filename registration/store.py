@@ -23,7 +23,7 @@ compacted into ``homographies.json`` and removed at the end.
 
 A link is reused only while both of its frames are the files it was computed from: every
 frame's signature (path relative to the sequence folder, size, mtime_ns -- the run
-contract's :func:`scenes.io.tree_signature`) is stored with the links (``frame_signatures``
+contract's :func:`pipeline.inputs.tree_signature`) is stored with the links (``frame_signatures``
 in ``homographies.json``, and on every line of the link log), and :func:`cached_links`
 drops the links of frames whose signature changed.
 """
@@ -56,7 +56,7 @@ Signature = list[Any]  # [path relative to the sequence folder, size, mtime_ns]
 
 def frame_signature(path: str | Path, root: str | Path | None = None) -> Signature | None:
     """(path, size, mtime_ns) of a frame file, the path relative to ``root`` where it lies
-    inside (as :func:`scenes.io.tree_signature` signs a flight); None when it cannot be stat'ed."""
+    inside (as :func:`pipeline.inputs.tree_signature` signs a flight); None when it cannot be stat'ed."""
     p = Path(path)
     try:
         st = p.stat()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import types
 import typing
 from pathlib import Path
@@ -21,17 +22,115 @@ from scenes.errors import ConfigError, MissingFileError
 T = TypeVar("T")
 
 
+#: Bounds on a config file (YAML or JSON) read by :func:`load_mapping`. Run configs are a few
+#: kilobytes; these are far above any real one and far below what hangs or exhausts memory.
+MAX_CONFIG_BYTES = 1 << 20  # 1 MiB
+#: YAML nodes (scalars, lists, mappings) counting every alias at its full expanded size, so
+#: a "billion laughs" block of nested aliases is refused before anything is built from it.
+MAX_CONFIG_NODES = 100_000
+MAX_CONFIG_DEPTH = 64  # nested lists/mappings
+MAX_INT_DIGITS = 100  # an integer literal's digits (Python itself stops at 4300)
+
+_INT_LIKE = re.compile(r"[-+]?(?:0[xXoObB])?[0-9a-fA-F_:]+")
+_LIMIT_FIX = "config files are small hand-written YAML/JSON; remove the oversized part"
+
+
+def _loader() -> Any:
+    return getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _yaml_error(err: yaml.YAMLError, path: Path) -> ConfigError:
+    mark = getattr(err, "problem_mark", None)
+    line = f" line {mark.line + 1}" if mark is not None else ""
+    return ConfigError(f"invalid YAML{line}: {getattr(err, 'problem', err)}.", path=path)
+
+
+def _check_yaml_bounds(text: str, path: Path) -> None:
+    """Stream the YAML events (nothing is built) and refuse a document that nests deeper than
+    :data:`MAX_CONFIG_DEPTH`, expands to more than :data:`MAX_CONFIG_NODES` nodes (aliases
+    counted at their anchor's full size), holds a recursive alias or an integer literal of more
+    than :data:`MAX_INT_DIGITS` digits. Stops at the first violation: time and memory stay
+    small whatever the file holds."""
+    nodes = 0
+    sizes: dict[str, tuple[int, int]] = {}  # anchor -> (expanded nodes, levels of nesting)
+    # open lists/mappings: [anchor, nodes before it, its level, deepest level reached inside]
+    stack: list[list[Any]] = []
+
+    def line_of(event: Any) -> str:
+        mark = getattr(event, "start_mark", None)
+        return f" (line {mark.line + 1})" if mark is not None else ""
+
+    def count(event: Any, n: int, reach: int) -> None:
+        nonlocal nodes
+        nodes += n
+        if nodes > MAX_CONFIG_NODES:
+            raise ConfigError(f"expands to more than {MAX_CONFIG_NODES:,} YAML nodes{line_of(event)}"
+                              " (aliases count at their full size: a 'billion laughs' block?); the "
+                              f"limit is {MAX_CONFIG_NODES:,}.", path=path, fix=_LIMIT_FIX)
+        if reach > MAX_CONFIG_DEPTH:
+            raise ConfigError(f"nests lists/mappings more than {MAX_CONFIG_DEPTH} levels deep"
+                              f"{line_of(event)}; the limit is {MAX_CONFIG_DEPTH}.", path=path,
+                              fix=_LIMIT_FIX)
+        if stack:
+            stack[-1][3] = max(stack[-1][3], reach)
+
+    for event in yaml.parse(text, Loader=_loader()):
+        depth = len(stack)
+        if isinstance(event, yaml.AliasEvent):
+            if event.anchor not in sizes:
+                what = ("refers to the value it is inside (a recursive alias)"
+                        if any(entry[0] == event.anchor for entry in stack) else "is not defined above")
+                raise ConfigError(f"alias *{event.anchor}{line_of(event)} {what}.", path=path,
+                                  fix="write the value out, or anchor (&name) a complete value above")
+            n, levels = sizes[event.anchor]
+            count(event, n, depth + levels)
+        elif isinstance(event, yaml.ScalarEvent):
+            count(event, 1, depth)
+            v = event.value
+            digits = sum(c.isdigit() for c in v) if len(v) > MAX_INT_DIGITS else 0
+            if not event.style and digits > MAX_INT_DIGITS and _INT_LIKE.fullmatch(v):
+                raise ConfigError(f"integer literal of {digits} digits{line_of(event)} ({v[:12]}...); "
+                                  f"the limit is {MAX_INT_DIGITS} digits.", path=path,
+                                  fix="give a number of sensible size")
+            if event.anchor is not None:
+                sizes[event.anchor] = (1, 0)
+        elif isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            count(event, 1, depth + 1)
+            stack.append([event.anchor, nodes - 1, depth + 1, depth + 1])
+        elif isinstance(event, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+            anchor, before, level, reach = stack.pop()
+            if anchor is not None:
+                sizes[anchor] = (nodes - before, reach - level + 1)
+            if stack:
+                stack[-1][3] = max(stack[-1][3], reach)
+
+
 def load_mapping(path: str | Path) -> dict[str, Any]:
-    """Read a YAML or JSON mapping from ``path``."""
+    """Read a YAML or JSON mapping from ``path``, within bounds: at most
+    :data:`MAX_CONFIG_BYTES` bytes of UTF-8, :data:`MAX_CONFIG_NODES` nodes with aliases
+    expanded, :data:`MAX_CONFIG_DEPTH` levels and :data:`MAX_INT_DIGITS`-digit integers.
+    Aliases (``&a`` / ``*a``) stay allowed: they are counted at their full size. Each
+    refusal is one :class:`ConfigError` line naming the file."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, "config file")
+    size = path.stat().st_size
+    if size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"is {size:,} bytes; a config file may be at most {MAX_CONFIG_BYTES:,} "
+                          "bytes.", path=path, fix="point at the config file, not a data file, or "
+                          "shrink it")
+    raw = path.read_bytes()[: MAX_CONFIG_BYTES + 1]
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw.count(b"\n", 0, err.start) + 1
+        raise ConfigError(f"line {line}: not UTF-8 text (byte {raw[err.start]:#04x}).", path=path,
+                          fix="save the file as UTF-8") from None
+    try:
+        _check_yaml_bounds(text, path)
+        data = yaml.safe_load(text)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"invalid YAML{line}: {getattr(err, 'problem', err)}.", path=path) from None
+        raise _yaml_error(err, path) from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -11,6 +11,8 @@ Layout::
       pathguides.json          see scenes.pathguides (optional: a flight without annotations)
       ugv.csv                  frame_id,x_px,y_px[,source]   (optional)
 
+``name`` is a plain name, not a path (:func:`scenes.names.check_name`: no ``/``, not ``..``,
+no leading ``.``): it names the flight's folders in a run and the first part of its query ids.
 ``file`` in ``frames.csv`` is a path relative to ``frames/`` (``f0001.jpg``); a path
 relative to the flight root (``frames/f0001.jpg``) is accepted too. Paths may not
 leave the flight folder: an absolute path, or one whose ``..`` steps climb out of it, is
@@ -30,9 +32,7 @@ into this layout with :func:`ingest.writer.write_flight` and return ``read_fligh
 from __future__ import annotations
 
 import csv
-import dataclasses
 import difflib
-import json
 import math
 import os
 from collections.abc import Callable, Iterable, Mapping
@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 from scenes.errors import DataFormatError, MissingFileError
 from scenes.frames import SPLITS, Frame, PlanningQuery, Sequence, make_query_id
 from scenes.io import read_json
+from scenes.names import check_name
 from scenes.pathguides import ENDPOINT_TOL_PX, PathGuide, read_pathguides
 from scenes.records import ReferenceRecord
 
@@ -164,9 +165,12 @@ def read_flight(root: str | Path, adapter: str | None = None, *,
         raise DataFormatError("flight.json must be an object with at least 'name'.",
                               path=root / "flight.json")
     name = meta.get("name")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise DataFormatError(f"'name' must be a non-empty string without '/', got {name!r}.",
-                              path=root / "flight.json")
+    if not isinstance(name, str) or not name:
+        raise DataFormatError(f"'name' must be a non-empty string, got {name!r}.",
+                              path=root / "flight.json", fix='give the flight a name, e.g. "name": "D1"')
+    name = check_name(name, "flight name", path=root / "flight.json",
+                      fix="set 'name' in flight.json to a plain name such as 'D1' (letters, digits, '-', "
+                      "'_' and '.', not first); it names the flight's folders in a run")
     gsd = meta.get("gsd_m")
     if gsd is not None and (not isinstance(gsd, (int, float)) or isinstance(gsd, bool)
                             or not math.isfinite(gsd) or gsd <= 0):
@@ -368,45 +372,3 @@ def read_ugv_csv(path: str | Path, known_frames: Iterable[str] | None = None
         xy[fid] = arr
         src[fid] = row.get("source", "")
     return xy, src
-
-
-# ---------------------------------------------------------------- queries from a PathGuides file
-
-def is_pathguides_file(path: str | Path) -> bool:
-    """True when ``path`` is a file holding one JSON object with a ``frames`` key (the
-    ``pathguides.json`` format) rather than JSONL records."""
-    p = Path(path)
-    if not p.is_file() or p.suffix.lower() == ".jsonl":
-        return False
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (ValueError, UnicodeDecodeError):  # JSONL (several objects), or not text
-        return False
-    return isinstance(doc, dict) and "frames" in doc and "query_id" not in doc
-
-
-def flight_of_pathguides(path: str | Path, *,
-                         endpoint_tol_px: float = ENDPOINT_TOL_PX) -> FlightData:
-    """The flight a PathGuides file belongs to, with that file's PathGuides.
-
-    ``path`` is a flight's ``pathguides.json`` (or another file of the same format beside
-    ``flight.json``: then its PathGuides replace the flight's own). The folder holding it
-    gives the flight's name and frames, which a query needs (its id and image).
-    """
-    path = Path(path)
-    root = path.parent
-    if not (root / "flight.json").is_file():
-        raise DataFormatError(
-            "is a PathGuides file, but its folder holds no flight.json, so its queries have no "
-            "flight name or frames.", path=path,
-            fix="pass the flight folder, or keep the PathGuides file in its flight folder")
-    fd = read_flight(root, endpoint_tol_px=endpoint_tol_px)
-    if path.name == "pathguides.json":
-        return fd
-    guides = read_pathguides(path, endpoint_tol_px=endpoint_tol_px)
-    known = set(fd.frame_ids)
-    for fid in guides:
-        if fid not in known:
-            raise DataFormatError(f"frame {fid!r} has PathGuides but is not in {root / 'frames.csv'}.",
-                                  path=path, fix="add the frame to frames.csv or drop its entry")
-    return dataclasses.replace(fd, pathguides=guides)

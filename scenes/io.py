@@ -81,11 +81,21 @@ def write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write_text(path, dumps(obj, indent=2) + "\n")
 
 
-def read_json(path: str | Path, what: str = "JSON file") -> Any:
-    """Read JSON, turning a missing file or a syntax error into one clear message."""
+#: Upper bound on a JSON file :func:`read_json` reads whole (flights' JSON, manifests, LabelMe
+#: files with embedded images); far above any real one, below what exhausts memory.
+MAX_JSON_BYTES = 256 << 20  # 256 MiB
+
+
+def read_json(path: str | Path, what: str = "JSON file", *, max_bytes: int = MAX_JSON_BYTES) -> Any:
+    """Read JSON, turning a missing file, a file over ``max_bytes``, a syntax error, nesting
+    too deep for the parser or an over-long integer into one clear message."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, what)
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise DataFormatError(f"is {size:,} bytes; a {what} may be at most {max_bytes:,} bytes.",
+                              path=path, fix=f"check that this is the {what}, or regenerate it")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
@@ -97,6 +107,12 @@ def read_json(path: str | Path, what: str = "JSON file") -> Any:
         ) from None
     except UnicodeDecodeError:
         raise DataFormatError("not UTF-8 text.", path=path, fix="save the file as UTF-8") from None
+    except RecursionError:
+        raise DataFormatError("nests arrays/objects too deeply to read.", path=path,
+                              fix="repair the file or regenerate it") from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise DataFormatError(f"unreadable JSON value ({str(err).split(';')[0]}).", path=path,
+                              fix="repair the file or regenerate it") from None
 
 
 def iter_jsonl(path: str | Path, what: str = "JSONL file") -> Iterator[tuple[int, dict[str, Any]]]:
@@ -187,26 +203,6 @@ def stable_hash(*parts: Any, length: int = 16) -> str:
             h.update(dumps(part).encode())
         h.update(b"\x00")
     return h.hexdigest()[:length]
-
-
-def tree_signature(path: str | Path) -> list[Any]:
-    """(relative path, size, mtime_ns) of a file or of every file under a folder (symlinks
-    followed), sorted; [] when the path does not exist. A cheap stand-in for hashing inputs
-    of gigabytes (frames, weights): editing, replacing or touching a file changes it."""
-    root = Path(path)
-    if root.is_file():
-        st = root.stat()
-        return [[root.name, st.st_size, st.st_mtime_ns]]
-    out = []
-    for dirpath, _dirs, names in os.walk(root, followlinks=True):
-        for n in names:
-            p = Path(dirpath) / n
-            try:
-                st = p.stat()
-            except OSError:
-                continue
-            out.append([str(p.relative_to(root)), st.st_size, st.st_mtime_ns])
-    return sorted(out)
 
 
 def file_hash(path: str | Path, length: int = 16) -> str:

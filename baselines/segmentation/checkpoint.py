@@ -19,6 +19,7 @@ from __future__ import annotations
 import base64
 import io
 import os
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass
@@ -115,12 +116,37 @@ def mark_best(ckpt_root: Path, epoch: int, val_miou: float | None) -> None:
                                          "val_miou": val_miou})
 
 
+#: What a ``last.json`` / ``best.json`` pointer's ``dir`` may be: a folder :func:`save_checkpoint` writes.
+_EPOCH_DIR = re.compile(r"epoch_[0-9]{4,}")
+
+
+def pointed_dir(root: Path, pointer: Path) -> Path:
+    """The checkpoint folder a ``last.json``/``best.json`` pointer names, checked: a plain
+    ``epoch_NNNN`` name directly inside ``root`` (no separators, ``..``, absolute paths or
+    links out of it), so a planted pointer cannot send a load elsewhere.
+
+    Raises:
+        DataFormatError: the pointer is malformed or names anything else (one line).
+    """
+    info = read_json(pointer, "checkpoint pointer")
+    name = info.get("dir") if isinstance(info, dict) else None
+    fix = f"delete {pointer} to start over, or restore it to name an epoch_NNNN folder"
+    if not isinstance(name, str) or not _EPOCH_DIR.fullmatch(name):
+        raise DataFormatError(f"'dir' is {str(name)[:80]!r}, not the name of a checkpoint folder "
+                              "(epoch_NNNN, inside checkpoints/); refusing to follow it.",
+                              path=pointer, fix=fix)
+    d = root / name
+    if d.exists() and d.resolve().parent != root.resolve():
+        raise DataFormatError(f"'dir' {name} links outside {root}; refusing to follow it.",
+                              path=pointer, fix=fix)
+    return d
+
+
 def last_checkpoint(ckpt_root: Path) -> Path | None:
     p = ckpt_root / "last.json"
     if not p.is_file():
         return None
-    info = read_json(p, "checkpoint pointer")
-    d = ckpt_root / str(info["dir"])
+    d = pointed_dir(ckpt_root, p)
     if not (d / "state.json").is_file():
         raise DataFormatError(f"points at {d}, which is missing or incomplete.", path=p,
                               fix="delete last.json to start over, or restore the folder")
@@ -137,7 +163,7 @@ def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
         for w in order:
             ptr = root / f"{w}.json"
             if ptr.is_file():
-                d = root / str(read_json(ptr, "checkpoint pointer")["dir"])
+                d = pointed_dir(root, ptr)
                 if (d / "model.safetensors").is_file():
                     return d
     raise MissingFileError(path, "trained segmentation checkpoint",

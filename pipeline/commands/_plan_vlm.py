@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from scenes.flight import flight_of_pathguides, is_pathguides_file
+    from ingest.pathguides import flight_of_pathguides, is_pathguides_file
     from scenes.io import read_json
     from vlm.plan import load_plan_config, load_queries, plan_vlm, plan_vlm_models
 

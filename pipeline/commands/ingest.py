@@ -12,6 +12,8 @@ import re
 from pathlib import Path
 
 from ingest.labelme import DEFAULT_PATHGUIDE_PATTERN
+from ingest.video import MAX_EVERY, MAX_FPS
+from pipeline.commands._args import float_range, int_range
 from pipeline.guard import Output
 
 
@@ -53,9 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("video", type=Path, metavar="VIDEO", help="the video file (MP4, MOV, AVI, ...)")
     v.add_argument("--out", required=True, type=Path, metavar="FLIGHT", help="flight folder to write")
     pick = v.add_mutually_exclusive_group()
-    pick.add_argument("--every", type=int, default=None, metavar="N", help="keep every N-th frame")
-    pick.add_argument("--fps", type=float, default=None, metavar="F",
-                      help="keep F frames per second of video (default: every frame)")
+    pick.add_argument("--every", type=int_range(1, MAX_EVERY, "e.g. --every 10"), default=None,
+                      metavar="N", help=f"keep every N-th frame (1..{MAX_EVERY})")
+    pick.add_argument("--fps", type=float_range(0, MAX_FPS, lo_open=True, fix="e.g. --fps 2"),
+                      default=None, metavar="F",
+                      help=f"keep F frames per second of video, 0 < F <= {MAX_FPS:g} (default: every frame)")
     v.add_argument("--start", type=_seconds, default=0.0, metavar="T",
                    help="first time to keep (seconds, MM:SS or HH:MM:SS; default 0)")
     v.add_argument("--end", type=_seconds, default=None, metavar="T", help="last time to keep")
@@ -68,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the video's file stem)")
     v.add_argument("--format", dest="image_format", choices=("jpg", "png"), default="jpg",
                    help="frame image format (default jpg)")
-    v.add_argument("--quality", type=int, default=95, help="JPEG quality 1..100 (default 95)")
+    v.add_argument("--quality", type=int_range(1, 100, "e.g. --quality 95"), default=95, help="JPEG quality 1..100 (default 95)")
     v.add_argument("--allow-truncated", action="store_true",
                    help="keep the frames of a stream that ends before its declared length")
     v.add_argument("--overwrite", action="store_true",

@@ -6,11 +6,34 @@ import argparse
 import dataclasses
 from pathlib import Path
 
+from pipeline.commands._args import int_range
 from pipeline.guard import Output
 from scenes.config import load_config
+from scenes.errors import ConfigError
 from scenes.flight import read_flight
 from scenes.io import read_json
 from synthetic import GT_DIR, SyntheticConfig, generate_flight
+
+#: numpy refuses a negative seed (with a traceback); 32 bits of seed are plenty.
+MAX_SEED = 2**32 - 1
+#: Ranges of the sizes: the frames and the world image grow with them (3840x2160 is 4K UHD
+#: video and peaks near 5 GB; the default 960x540 well under 1 GB).
+BOUNDS = {"n_frames": (2, 2000), "width": (64, 3840), "height": (64, 2160), "seed": (0, MAX_SEED)}
+_OPTION = {"n_frames": "--frames", "width": "--width", "height": "--height", "seed": "--seed"}
+
+
+def _span(key: str) -> str:
+    lo, hi = BOUNDS[key]
+    return f"{lo}..{hi}"
+
+
+def _check_bounds(cfg: SyntheticConfig, source: Path | None) -> None:
+    """The same ranges for values that come from --config (or a combination of options)."""
+    for key, (lo, hi) in BOUNDS.items():
+        value = getattr(cfg, key)
+        if not lo <= value <= hi:
+            raise ConfigError(f"{value!r} is out of range: allowed {lo}..{hi}.", key=key, path=source,
+                              fix=f"set {key} (or {_OPTION[key]}) within {lo}..{hi}")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,10 +42,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Write a deterministic synthetic off-road UAV flight in the real-flight layout "
         "(flight.json, frames.csv, frames/, labels/, pathguides.json, ugv.csv) plus ground_truth/.")
     parser.add_argument("--out", required=True, type=Path, help="output flight folder")
-    parser.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
-    parser.add_argument("--frames", type=int, default=None, help="number of frames (default 80)")
-    parser.add_argument("--width", type=int, default=None, help="frame width in px (default 960)")
-    parser.add_argument("--height", type=int, default=None, help="frame height in px (default 540)")
+    parser.add_argument("--seed", type=int_range(0, MAX_SEED), default=None,
+                        help=f"random seed, 0..{MAX_SEED} (default 0)")
+    parser.add_argument("--frames", type=int_range(*BOUNDS["n_frames"]), default=None,
+                        help=f"number of frames, {_span('n_frames')} (default 80)")
+    parser.add_argument("--width", type=int_range(*BOUNDS["width"]), default=None,
+                        help=f"frame width in px, {_span('width')} (default 960)")
+    parser.add_argument("--height", type=int_range(*BOUNDS["height"]), default=None,
+                        help=f"frame height in px, {_span('height')} (default 540)")
     parser.add_argument("--tiny", action="store_true",
                         help="the tests' tiny flight: 24 frames of 480x270 at 0.08 m/px")
     parser.add_argument("--config", type=Path, default=None,
@@ -45,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         # keep the ground footprint of the default frame: scale gsd with the width
         overrides["gsd_m"] = cfg.gsd_m * cfg.width / overrides["width"]
     cfg = dataclasses.replace(cfg, **overrides)
+    _check_bounds(cfg, args.config)
     root = generate_flight(args.out, cfg, progress=True)
     print(summarize(root))
     return 0

@@ -7,9 +7,13 @@ from pathlib import Path
 
 from eval.outputs import write_score_dir
 from eval.scoring import INVALID_POLICIES, ScoreConfig, score_files
+from pipeline.commands._args import float_range, int_range
 from pipeline.guard import Output, refuse_empty
 from scenes.io import read_json
 from scenes.records import REFERENCE_KINDS
+
+#: Most resampling points per path: the paper uses 16; memory grows with m times the queries.
+MAX_M = 4096
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="prediction files (one line per query and method)")
     p.add_argument("--references", required=True, type=Path, metavar="R.jsonl", help="references file")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
-    p.add_argument("--m", type=int, default=16, help="arc-length resampling points per path (default 16)")
+    p.add_argument("--m", type=int_range(3, MAX_M, "the paper uses --m 16"), default=16,
+                   help=f"arc-length resampling points per path, 3..{MAX_M} (default 16)")
     p.add_argument("--kind", choices=REFERENCE_KINDS, default="pathguide",
                    help="which references to score against (default pathguide)")
     p.add_argument("--invalid", choices=INVALID_POLICIES, default="exclude",
@@ -39,13 +44,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="what --masks holds, written to mask_source (default segmentation)")
     t.add_argument("--costs", type=Path, default=None, metavar="costs.yaml",
                    help="cost table (costmaps CostConfig); default: the paper's lethal classes")
-    t.add_argument("--robot-radius-px", type=float, default=0.0, help="inscribed radius, px (default 0)")
-    t.add_argument("--robot-radius-m", type=float, default=None, help="inscribed radius, m (needs a GSD)")
-    t.add_argument("--start-exempt-px", type=float, default=0.0,
+    t.add_argument("--robot-radius-px", type=float_range(0, 1e5), default=0.0, help="inscribed radius, px (default 0)")
+    t.add_argument("--robot-radius-m", type=float_range(0, 1e3), default=None, help="inscribed radius, m (needs a GSD)")
+    t.add_argument("--start-exempt-px", type=float_range(0, 1e6), default=0.0,
                    help="arc length at the start ignored for collisions (the robot's own footprint)")
-    t.add_argument("--step-px", type=float, default=1.0, help="sample spacing along paths (default 1)")
-    t.add_argument("--gsd-m", type=float, default=None, help="metres per pixel (default: flight.json)")
-    t.add_argument("--route-tol-px", type=float, default=None,
+    t.add_argument("--step-px", type=float_range(0.01, 1e3, fix="e.g. --step-px 1"), default=1.0, help="sample spacing along paths (default 1)")
+    t.add_argument("--gsd-m", type=float_range(0, 1e3, lo_open=True), default=None, help="metres per pixel (default: flight.json)")
+    t.add_argument("--route-tol-px", type=float_range(0, 1e6), default=None,
                    help="route-set similarity: references of the frame ending within this of the target")
     p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "score folder")])
 

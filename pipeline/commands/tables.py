@@ -11,6 +11,7 @@ from eval.stats import SELECTIONS, threshold_sweep
 from pipeline.guard import Output
 from scenes.errors import ConfigError
 from scenes.methods import HUMAN, MethodKind, families, medoids, sweep_of, try_parse
+from scenes.names import check_name
 
 NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired", "zeroshot")
 
@@ -76,8 +77,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(Valid %% only fixes that query set)")
     p.add_argument("--n-boot", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--name", default=None, help="output file stem (default: the table's name)")
-    p.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "tables folder")])
+    p.add_argument("--name", default=None,
+                   help="output file stem, a plain name (no '/', not '..'; default: the table's name)")
+    p.set_defaults(func=run, outputs=_outputs)
+
+
+def _check_name(args: argparse.Namespace) -> None:
+    """``--name`` is a file stem inside --out, never a path (:func:`scenes.names.check_name`)."""
+    if args.name is not None:
+        check_name(args.name, "table name", key="--name",
+                   fix="give a plain file stem such as 'summary-v2' (letters, digits, '-', '_' and '.', "
+                   "not first); the files are written inside --out, so choose the folder with --out")
+
+
+def _outputs(args: argparse.Namespace) -> list[Output]:
+    _check_name(args)  # before the output guard takes its lock: a bad name writes nothing at all
+    return [Output(args.out, "dir", "tables folder")]
 
 
 def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-def]
@@ -97,6 +112,7 @@ def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-d
 
 
 def run(args: argparse.Namespace) -> int:
+    _check_name(args)
     df, manifests = load_scores(args.scores)
     ctx = T.context_from_manifests(manifests)
     methods = {k: str(v) for k, v in _pairs(args.method, "--method").items()}

@@ -27,7 +27,7 @@ class AStarSettings:
 
 def jobs(ctx: Any) -> list[PlanJob]:
     from baselines.astar_batch import CostmapSource, GridAStarPlanner, PlanSettings, check_costmaps
-    from scenes.images import check_image_file
+    from ingest.validate import check_image_file
 
     s = ctx.settings
     flights, queries = test_queries(ctx)

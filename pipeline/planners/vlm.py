@@ -11,9 +11,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from eval.labels import FamilyLabels
+from pipeline.inputs import local_inputs
 from pipeline.planners.registry import PlanJob, PlannerSpec, ReportNote, test_queries
 from scenes.errors import ConfigError
-from scenes.io import tree_signature
 from vlm.udav import MODES, VlmMode
 
 VLLM_LINE = ("vllm serve Qwen/Qwen2.5-VL-7B-Instruct --limit-mm-per-prompt '{\"image\": 3}' "
@@ -98,8 +98,7 @@ def jobs(ctx: Any) -> list[PlanJob]:
 def external(cfg: Any) -> list[Any]:
     v = cfg.planners.vlm
     sect = v.config.get(v.backend) or {}
-    return [[str(p), tree_signature(p)] for p in (sect.get("model"), sect.get("adapter"))
-            if p and Path(str(p)).exists()]
+    return local_inputs(sect.get("model"), sect.get("adapter"))
 
 
 def model_ids(v: VlmStage) -> dict[str, str]:

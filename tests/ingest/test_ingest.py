@@ -18,13 +18,14 @@ from ingest.labelme import (
     export_labelme,
     ingest_labelme,
 )
+from ingest.pathguides import flight_of_pathguides, is_pathguides_file
 from ingest.srt import parse_srt
 from ingest.validate import validate_flight
 from ingest.video import PROGRESS_FILE, VideoIngestConfig, ingest_video
 from registration.motion import frame_attitude, pair_model
 from registration.stage import load_queries
 from scenes.errors import DataFormatError, MissingFileError
-from scenes.flight import flight_of_pathguides, inside_folder, is_pathguides_file, read_flight
+from scenes.flight import inside_folder, read_flight
 from scenes.frames import Frame
 from scenes.labelme import read_labelme
 from scenes.pathguides import read_pathguides

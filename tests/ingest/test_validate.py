@@ -15,11 +15,11 @@ from PIL import Image
 
 from costmaps.config import CostConfig
 from costmaps.io import check_costmap_shape
-from ingest.validate import FlightReport, validate_flight
+from ingest.validate import FlightReport, check_image_file, validate_flight
 from ingest.writer import write_labelme
 from scenes.errors import ConfigError, DataFormatError
 from scenes.flight import read_flight
-from scenes.images import check_image_file, write_rgb
+from scenes.images import write_rgb
 from tests.conftest import SAMPLE_CONFIG
 
 H, W = SAMPLE_CONFIG.height, SAMPLE_CONFIG.width  # 270, 480

@@ -11,7 +11,8 @@ Layout of a stage folder (``<output_dir>/<stage name>/``)::
 
     checkpoints/step-000050/    adapter_model.safetensors, optimizer.pt, scheduler.pt,
                                 trainer_state.json   (written to a temp folder, renamed)
-    checkpoints/latest          name of the newest complete checkpoint
+    checkpoints/latest          name of the newest complete checkpoint (a plain
+                                ``step-NNNNNN`` folder name, checked before use)
     adapter/                    the final LoRA adapter (peft format)
     merged/                     optional merged full model (merge_adapter: true)
     loss_curve.csv, loss_curve.png, dataset_stats.json, done.json
@@ -23,6 +24,7 @@ import contextlib
 import gc
 import math
 import os
+import re
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -31,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from scenes.errors import BackendError, ConfigError
+from scenes.errors import BackendError, ConfigError, DataFormatError, MissingFileError
 from scenes.io import atomic_write_text, read_json, stable_hash, write_json
 from vlm.finetune.dataset import ChatSample, collate, dataset_stats, encode_sample
 from vlm.finetune.recipe import FinetuneConfig, StageConfig, grad_accum_steps, world_size
@@ -232,8 +234,9 @@ def save_checkpoint(ckpt_root: Path, step: int, model: Any, optimizer: Any, sche
         shutil.rmtree(tmp)
     tmp.mkdir()
     save_file(_trainable_state(model), str(tmp / "adapter_model.safetensors"))
-    torch.save(optimizer.state_dict(), tmp / "optimizer.pt")
-    torch.save(scheduler.state_dict(), tmp / "scheduler.pt")
+    # Plain tensors, numbers and containers only: resume loads them with weights_only=True.
+    torch.save(plain_state(optimizer.state_dict(), "optimizer"), tmp / "optimizer.pt")
+    torch.save(plain_state(scheduler.state_dict(), "scheduler"), tmp / "scheduler.pt")
     write_json(tmp / "trainer_state.json", state)
     for f in tmp.iterdir():
         with open(f, "rb") as fh:
@@ -248,25 +251,87 @@ def save_checkpoint(ckpt_root: Path, step: int, model: Any, optimizer: Any, sche
     return final
 
 
+#: What ``checkpoints/latest`` may hold: the plain name of a folder :func:`save_checkpoint` writes.
+_CHECKPOINT_NAME = re.compile(r"step-[0-9]{6,}")
+
+
+def plain_state(obj: Any, where: str) -> Any:
+    """``obj`` (a state dict) with only what ``torch.load(weights_only=True)`` reads back:
+    tensors, numbers, strings, None and dict/list/tuple of them (numpy scalars and arrays
+    converted). Anything else is refused here, at save time, rather than at resume."""
+    import torch
+
+    if obj is None or isinstance(obj, (bool, int, float, str, torch.Tensor)):
+        return obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj.copy())
+    if isinstance(obj, dict):
+        return {k: plain_state(v, f"{where}[{k!r}]") for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        items = [plain_state(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        return items if isinstance(obj, list) else tuple(items)
+    raise BackendError(f"cannot checkpoint {where}: a {type(obj).__name__} is not plain data "
+                       "(tensors, numbers, strings, lists, dicts), so resume could not load it "
+                       "safely.")
+
+
 def latest_checkpoint(ckpt_root: Path) -> Path | None:
-    """The newest complete checkpoint (``latest`` pointer; partial temp folders ignored)."""
+    """The newest complete checkpoint (``latest`` pointer; partial temp folders ignored).
+
+    None when there is no pointer (a fresh stage). The pointer must name a complete
+    ``step-NNNNNN`` folder directly inside ``ckpt_root`` -- no separators, ``..`` or absolute
+    paths, no link out of the folder; anything else is refused (DataFormatError, one line)
+    rather than followed: resume loads files from where it points.
+    """
     pointer = ckpt_root / "latest"
     if not pointer.is_file():
         return None
-    path = ckpt_root / pointer.read_text().strip()
-    if not (path / "trainer_state.json").is_file():
-        return None
+    text = pointer.read_text(encoding="utf-8", errors="replace").strip()
+    fix = f"delete {pointer} (and any folder it should not point at) to start this stage afresh"
+    if not _CHECKPOINT_NAME.fullmatch(text):
+        raise DataFormatError(f"holds {text[:80]!r}, not the name of a checkpoint folder "
+                              "(step-NNNNNN, inside checkpoints/); refusing to follow it.",
+                              path=pointer, fix=fix)
+    path = ckpt_root / text
+    if (not (path / "trainer_state.json").is_file()
+            or path.resolve().parent != ckpt_root.resolve()):
+        raise DataFormatError(f"points at {text}, which is missing, incomplete or outside "
+                              f"{ckpt_root}.", path=pointer, fix=fix)
     return path
 
 
-def load_checkpoint(path: Path, model: Any, optimizer: Any, scheduler: Any) -> dict[str, Any]:
+def _load_state(path: Path) -> Any:
+    """A ``torch.save``d state dict, read with ``weights_only=True`` (tensors and plain data
+    only: a planted pickle cannot run code); refused with one line otherwise."""
+    import pickle
+
     import torch
+
+    if not path.is_file():
+        raise MissingFileError(path, "checkpoint state file",
+                               f"delete {path.parent.parent / 'latest'} to start this stage afresh")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as err:
+        first = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
+        raise DataFormatError(f"refused to load: not a plain state dict of tensors and numbers "
+                              f"(torch.load weights_only=True: {first[:200]}).", path=path,
+                              fix=f"delete {path.parent} and the checkpoints/latest pointer, then "
+                                  "rerun to start this stage afresh") from None
+
+
+def load_checkpoint(path: Path, model: Any, optimizer: Any, scheduler: Any) -> dict[str, Any]:
     from peft.utils import set_peft_model_state_dict
     from safetensors.torch import load_file
 
+    # Both state files are checked before anything is loaded into the model.
+    opt_state = _load_state(path / "optimizer.pt")
+    sched_state = _load_state(path / "scheduler.pt")
     set_peft_model_state_dict(model, load_file(str(path / "adapter_model.safetensors")))
-    optimizer.load_state_dict(torch.load(path / "optimizer.pt", map_location="cpu", weights_only=False))
-    scheduler.load_state_dict(torch.load(path / "scheduler.pt", weights_only=False))
+    optimizer.load_state_dict(opt_state)
+    scheduler.load_state_dict(sched_state)
     return read_json(path / "trainer_state.json", "trainer state")
 
 
