@@ -8,7 +8,11 @@ so ``udav tables`` / ``udav figures`` can state where every number came from.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import glob
+import os
+import shutil
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -17,6 +21,40 @@ from eval.scoring import ScoredRun, write_per_query
 from eval.tables import FORMATS, context_from_manifests, summary_table, traversability_table
 from scenes.io import write_json
 from scenes.manifest import build_manifest
+
+
+def staging_glob(out: str | Path) -> str:
+    """The pattern of :func:`staged_dir`'s temporary folders of ``out`` (in its parent)."""
+    name = Path(out).absolute().name
+    return f".{glob.escape(name)}.tmp-*"
+
+
+@contextmanager
+def staged_dir(out: str | Path) -> Iterator[Path]:
+    """Yield a hidden sibling folder ``.<name>.tmp-<pid>`` to write ``out``'s files into; when
+    the block ends normally, move them into ``out`` file by file (``os.replace``, so files of
+    ``out`` the block did not write are kept), then remove the temporary folder. An error or
+    an interrupt in the block leaves ``out`` as it was; a stale temporary folder left by a
+    killed run is removed on entry. Flat folders only; hold ``out``'s lock around it."""
+    out = Path(out)
+    parent = out.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    for stale in parent.glob(staging_glob(out)):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = parent / f".{out.absolute().name}.tmp-{os.getpid()}"
+    tmp.mkdir()
+    try:
+        yield tmp
+        out.mkdir(parents=True, exist_ok=True)
+        for src in sorted(tmp.iterdir()):
+            os.replace(src, out / src.name)
+        fd = os.open(out, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def score_manifest(run: ScoredRun, run_manifest: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -33,20 +71,25 @@ def score_manifest(run: ScoredRun, run_manifest: Mapping[str, Any] | None = None
 
 def write_score_dir(run: ScoredRun, out_dir: str | Path,
                     run_manifest: Mapping[str, Any] | None = None) -> dict[str, Path]:
-    """Write a score folder; returns name -> path of everything written."""
+    """Write a score folder; returns name -> path of everything written.
+
+    The files are written into a hidden sibling folder first and moved in only once all are
+    written (:func:`staged_dir`), so a failure or a kill while writing never leaves
+    new per-query rows beside an old summary; other files in ``out_dir`` are kept."""
     out = Path(out_dir)
     manifest = score_manifest(run, run_manifest)
-    paths = {"per_query": write_per_query(run.per_query, out / "per_query.csv"),
-             "manifest": write_json(out / "manifest.json", manifest)}
-    ctx = context_from_manifests([manifest])
-    table = summary_table(run.per_query, ctx)
-    for fmt, p in zip(FORMATS, table.write(out, "summary"), strict=True):
-        paths[f"summary.{fmt}"] = p
-    if "feasible" in run.per_query.columns:
-        trav = traversability_table(run.per_query, ctx)
-        for fmt, p in zip(FORMATS, trav.write(out, "summary_traversability"), strict=True):
-            paths[f"summary_traversability.{fmt}"] = p
-    return paths
+    with staged_dir(out) as tmp:
+        paths = {"per_query": write_per_query(run.per_query, tmp / "per_query.csv"),
+                 "manifest": write_json(tmp / "manifest.json", manifest)}
+        ctx = context_from_manifests([manifest])
+        table = summary_table(run.per_query, ctx)
+        for fmt, p in zip(FORMATS, table.write(tmp, "summary"), strict=True):
+            paths[f"summary.{fmt}"] = p
+        if "feasible" in run.per_query.columns:
+            trav = traversability_table(run.per_query, ctx)
+            for fmt, p in zip(FORMATS, trav.write(tmp, "summary_traversability"), strict=True):
+                paths[f"summary_traversability.{fmt}"] = p
+    return {k: out / p.name for k, p in paths.items()}
 
 
 def find_config_value(manifests: list[Mapping[str, Any]], key: str) -> Any:

@@ -4,7 +4,10 @@
 checks what they *say* about one another before minutes of registration are spent:
 every frame decodes and is complete, all frames share one size, that size matches
 ``flight.json``'s ``camera``, every PathGuide and every LabelMe shape touches the image,
-and every label maps to a class. Each problem raises one
+no PathGuide starts at its target, every ``ugv.csv`` position lies inside its frame, and
+every label maps to a class. :func:`check_split_inputs` checks what a *run* needs on top
+(an ingested flight may have no PathGuides yet): at least two annotated frames, and the run
+config's ``n_test_frames`` at most their number. Each problem raises one
 :class:`~scenes.errors.DataFormatError` naming the file, the bad value, what was
 expected and the fix (``udav run --dry-run`` prints it on one line).
 
@@ -36,7 +39,8 @@ from scenes.flight import FlightData
 from scenes.images import imread_unchanged, one_line, undecodable, wxh
 from scenes.labelme import LabelMeDoc, Shape, read_labelme
 
-__all__ = ["FlightReport", "check_image_file", "polyline_outside", "shape_outside", "validate_flight"]
+__all__ = ["FlightReport", "check_image_file", "check_split_inputs", "polyline_outside",
+           "shape_outside", "validate_flight"]
 
 
 
@@ -258,7 +262,9 @@ def validate_flight(
     2. all frames share one size (the odd frame is named against the most common size);
     3. that size equals ``flight.json``'s ``camera.width`` / ``camera.height`` when given;
     4. every PathGuide touches the image (one entirely outside names ``pathguides.json``,
-       the frame, the index, its bounding box and the image size);
+       the frame, the index, its bounding box and the image size) and its start differs
+       from its target (u_i divides by the start-target distance);
+    4b. every ``ugv.csv`` position lies inside its frame's extent;
     5. every LabelMe file of ``fd.labels`` reads (:func:`scenes.labelme.read_labelme`),
        its imageWidth/imageHeight equal the frames' size, and none of its shapes lies
        entirely outside the image;
@@ -298,6 +304,7 @@ def validate_flight(
 
     notes: list[str] = []
     n_guides, n_clipped = _check_pathguides(fd, frame_size)
+    _check_ugv(fd, frame_size)
     if n_clipped:
         notes.append(f"{n_clipped} of {n_guides} PathGuides reach outside the image (clipped).")
 
@@ -344,12 +351,66 @@ def _check_camera(fd: FlightData, frame_size: tuple[int, int], example: Path) ->
                 fix=f"set camera.width: {w} and camera.height: {h}, or remove them")
 
 
+def check_split_inputs(root: str | Path, n_test_frames: int | None, *, key: str,
+                       path: str | Path | None = None) -> None:
+    """What the run's split stage needs of the real flight at ``root``, checked at config load.
+
+    At least two frames carry PathGuides (a train and a test frame), and ``n_test_frames``
+    (when given) is at most their number. Cheap: reads frames.csv and pathguides.json
+    (:func:`scenes.flight.read_flight`), no images. A flight that does not read is left to
+    :func:`validate_flight` (``udav run`` calls it next, ``--dry-run`` too), which names its file.
+
+    Raises:
+        DataFormatError: fewer than two annotated frames (naming ``pathguides.json``).
+        ConfigError: ``n_test_frames`` too large, naming ``key`` (e.g. ``flights[0].n_test_frames``)
+            in the run config ``path``.
+    """
+    from scenes.errors import ToolkitError
+    from scenes.flight import read_flight
+
+    try:
+        fd = read_flight(root)
+    except ToolkitError:
+        return
+    n = len(fd.annotated_frames)  # what the split stage divides
+    guides = Path(fd.root) / "pathguides.json"
+    if n < 2:
+        raise DataFormatError(
+            f"flight {fd.name!r} has {n} frame(s) with PathGuides; at least 2 are needed for the run's "
+            f"train/test split ({key.rsplit('.', 1)[0]} of the run config).", path=guides,
+            fix="annotate at least two frames in pathguides.json")
+    if n_test_frames is not None and n_test_frames > n:
+        raise ConfigError(
+            f"n_test_frames {n_test_frames} is more than the {n} annotated frames of flight "
+            f"{fd.name!r} ({guides}); it must lie in 0..{n}.", key=key, path=path,
+            fix=f"set n_test_frames to at most {n}, e.g. {max(1, round(0.3 * n))}, or use test_fraction")
+
+
+def _check_ugv(fd: FlightData, frame_size: tuple[int, int]) -> None:
+    h, w = frame_size
+    for fid, xy in fd.ugv_xy.items():
+        x, y = float(xy[0]), float(xy[1])
+        if not (np.isfinite(x) and np.isfinite(y) and -0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
+            raise DataFormatError(
+                f"frame {fid!r} UGV position ({x:g}, {y:g}) lies outside the image; "
+                f"{_extent_text(frame_size)}.", path=fd.root / "ugv.csv",
+                fix="give the UGV's position in this frame's pixels (x right, y down), or drop the row")
+
+
 def _check_pathguides(fd: FlightData, frame_size: tuple[int, int]) -> tuple[int, int]:
-    """(number of PathGuides, number reaching outside the image); raise on one entirely out."""
+    """(number of PathGuides, number reaching outside the image); raise on one entirely out
+    or one whose start is its target."""
     n, clipped = 0, 0
     for fid, guides in fd.pathguides.items():
         for g in guides:
             n += 1
+            if float(np.linalg.norm(np.asarray(g.target_xy) - np.asarray(g.start_xy))) == 0.0:
+                sx, sy = (float(v) for v in g.start_xy)
+                raise DataFormatError(
+                    f"frame {fid!r} PathGuide index {g.index}: its start equals its target "
+                    f"({sx:g}, {sy:g}); a query needs two distinct points (the uncertainty u_i is "
+                    "relative to the start-target distance).", path=fd.root / "pathguides.json",
+                    fix="move the target to where the path ends, or drop this PathGuide")
             xy = g.waypoints.xy_px
             if _polyline_outside(xy, frame_size):
                 raise DataFormatError(

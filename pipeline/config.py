@@ -6,6 +6,7 @@ impossible combinations get one line naming the key and the fix.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -52,6 +53,15 @@ class SplitConfig:
         if self.seed is not None:
             raise ConfigError(f"split.seed ({self.seed}) is not read; the split's seed is seeds.split.",
                               key="split.seed", fix=f"remove it and set seeds: {{split: {self.seed}}}")
+        # the same ranges as scenes.split.block_split, refused at load instead of in the split stage
+        if not _is_int(self.block_size) or self.block_size < 1:
+            raise ConfigError(f"block_size must be an integer >= 1 (frames per block), got "
+                              f"{self.block_size!r}.", key="block_size",
+                              fix="set e.g. block_size: 10 (the paper's blocks)")
+        if not (math.isfinite(self.val_fraction) and 0.0 <= self.val_fraction < 1.0):
+            raise ConfigError(f"val_fraction must lie in [0, 1) (of the annotated frames), got "
+                              f"{self.val_fraction!r}.", key="val_fraction",
+                              fix="set e.g. val_fraction: 0.1, or 0.0 for no validation frames")
 
 
 @dataclass(frozen=True)
@@ -98,6 +108,19 @@ class RunConfig:
                               fix="add '- path: FLIGHT_DIR' or '- synthetic: {}'")
         if self.m < 2:
             raise ConfigError(f"m must be >= 2, got {self.m}.", key="m")
+        r = self.robot_radius_m
+        if r is not None and not (math.isfinite(r) and r >= 0):
+            raise ConfigError(f"robot_radius_m must be a finite number >= 0 (metres), got {r!r}.",
+                              key="robot_radius_m",
+                              fix="set the UGV's radius, e.g. robot_radius_m: 0.3, or null for a point robot")
+        if self.report_queries < 0:
+            raise ConfigError(f"report_queries must be an integer >= 0 (queries drawn in the report), "
+                              f"got {self.report_queries!r}.", key="report_queries",
+                              fix="set e.g. report_queries: 3, or 0 for none")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
 
 
 def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
@@ -113,6 +136,10 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
                 raise ConfigError(f"flight folder {p} does not exist.", key=f"{key}.path", path=path,
                                   fix="point it at a folder in the real-flight layout (see README)")
             fl = replace(fl, path=p)
+        if fl.n_test_frames is not None:
+            _check_n_test_frames(fl, f"{key}.n_test_frames", path)
+        if fl.path is not None:
+            _check_real_flight(fl, key, path)
         if fl.test_fraction is not None and not 0.0 < fl.test_fraction < 1.0 and fl.n_test_frames is None:
             raise ConfigError(f"test_fraction {fl.test_fraction} is not in (0, 1).",
                               key=f"{key}.test_fraction", path=path)
@@ -131,10 +158,32 @@ def _resolve(cfg: RunConfig, base: Path, path: Path | None) -> RunConfig:
     classes = cfg.classes
     if classes is not None and not classes.is_absolute():
         classes = base / classes
+    if classes is not None and not classes.is_file():
+        raise ConfigError(f"classes file {classes} does not exist.", key="classes", path=path,
+                          fix="point it at a classes YAML (see segmentation/configs), or remove the key "
+                              "to use the segmentation config's classes")
     resolved = replace(cfg, flights=tuple(flights), out_dir=out, classes=classes)
     validate_sections(resolved, path)
     check_run_config(resolved, path)
     return resolved
+
+
+def _check_n_test_frames(fl: FlightEntry, key: str, path: Path | None) -> None:
+    """``n_test_frames`` is a whole number of frames (at most the flight's annotated frames:
+    :func:`_check_real_flight`; a synthetic flight's split checks that bound when it runs)."""
+    n = fl.n_test_frames
+    if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+        raise ConfigError(f"n_test_frames must be an integer >= 0 (test frames of this flight), got {n!r}.",
+                          key=key, path=path, fix="set e.g. n_test_frames: 30, or use test_fraction: 0.3")
+
+
+def _check_real_flight(fl: FlightEntry, key: str, path: Path | None) -> None:
+    """What the split needs of a real flight (two annotated frames, n_test_frames at most their
+    number), read now: frames.csv and pathguides.json only (:func:`ingest.validate.check_split_inputs`)."""
+    from ingest.validate import check_split_inputs
+
+    assert fl.path is not None
+    check_split_inputs(fl.path, fl.n_test_frames, key=f"{key}.n_test_frames", path=path)
 
 
 def validate_sections(cfg: RunConfig, path: Path | None) -> None:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from eval import tables as T
+from eval.outputs import staged_dir
 from eval.scoring import load_scores
 from eval.stats import SELECTIONS, threshold_sweep
-from pipeline.guard import Output
+from pipeline.guard import Output, refuse_empty
 from scenes.errors import ConfigError
 from scenes.methods import HUMAN, MethodKind, families, medoids, sweep_of, try_parse
 from scenes.names import check_name
@@ -77,6 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(Valid %% only fixes that query set)")
     p.add_argument("--n-boot", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true",
+                   help="let a table with no rows replace the files of the same name in --out")
     p.add_argument("--name", default=None,
                    help="output file stem, a plain name (no '/', not '..'; default: the table's name)")
     p.set_defaults(func=run, outputs=_outputs)
@@ -109,6 +113,15 @@ def default_rows(df, table: str) -> dict[str, str]:  # type: ignore[no-untyped-d
     from pipeline.planners.registry import family_labels
 
     return labels(names, family_labels())
+
+
+def _n_rows(path: Path) -> int:
+    """Rows of a table written earlier (its JSON form); 0 when absent or unreadable."""
+    try:
+        rows = json.loads(path.read_text(encoding="utf-8")).get("rows")
+    except (OSError, ValueError, AttributeError):
+        return 0
+    return len(rows) if isinstance(rows, list) else 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -169,7 +182,12 @@ def run(args: argparse.Namespace) -> int:
             table = T.paired_subset_table(df, args.baseline, methods, ctx, queries=queries,
                                           baseline_label=args.baseline_label, n_boot=args.n_boot,
                                           seed=args.seed)
-    paths = table.write(args.out, args.name)
+    stem = args.name or table.name
+    existing = args.out / f"{stem}.json"
+    refuse_empty(len(table.rows), f"rows for the {args.table} table", source=args.scores[0] / "per_query.csv",
+                 existing=existing, n_existing=_n_rows(existing), force=args.force)
+    with staged_dir(args.out) as tmp:  # all four files written before any replaces an old one
+        paths = [args.out / p.name for p in table.write(tmp, stem)]
     print(table.to_markdown())
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0

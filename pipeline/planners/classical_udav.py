@@ -7,6 +7,7 @@ one pass (:mod:`vlm.runner`, :class:`baselines.stochastic.StochasticAStarSampler
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,7 +26,12 @@ class ClassicalUdav:
     """``planners.classical_udav``: UDAV over the stochastic A* sampler (K plans on cost maps
     drawn from the segmentation probabilities). ``sampler`` is a
     `baselines.stochastic.StochasticConfig` mapping; ``tau`` is the threshold the report's
-    tables and figures use, ``taus`` the sweep (one pass)."""
+    tables and figures use, ``taus`` the sweep (one pass).
+
+    Range of tau: finite and >= 0, with no upper bound. u_i (Eq. normalized_uncertainty,
+    :func:`vlm.consensus.normalized_uncertainty`) is the 95 % ellipse radius over the
+    start-target distance, so it exceeds 1 when the samples spread wider than that distance;
+    a tau above 1 reconsiders only such queries and is valid."""
 
     enabled: bool = True
     k: int = 5
@@ -35,6 +41,9 @@ class ClassicalUdav:
     sampler: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.tau) and self.tau >= 0):
+            raise ConfigError(f"tau must be a finite number >= 0 (u_i has no upper bound), got {self.tau!r}.",
+                              key="tau", fix="set e.g. tau: 0.05, one of taus")
         if self.tau not in self.taus:
             raise ConfigError(f"tau {self.tau} is not among taus {list(self.taus)}.",
                               key="tau", fix="add it to taus")

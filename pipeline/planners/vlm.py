@@ -6,6 +6,7 @@ Planned only with a backend (``planners.vlm.backend``: ``transformers`` in-proce
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -40,9 +41,13 @@ class VlmStage:
     """Zero-shot sweep: model adapters or ``config.models`` entries, each planned in every mode
     (empty: the config's one model)."""
     tau: float | None = None
-    """The threshold the report uses (default: the middle of the config's udav.taus)."""
+    """The threshold the report uses (default: the middle of the config's udav.taus). Finite and
+    >= 0, no upper bound: u_i is relative to the start-target distance and may exceed 1."""
 
     def __post_init__(self) -> None:
+        if self.tau is not None and not (math.isfinite(self.tau) and self.tau >= 0):
+            raise ConfigError(f"tau must be a finite number >= 0 (u_i has no upper bound), got {self.tau!r}.",
+                              key="tau", fix="set it to one of config.udav.taus, e.g. tau: 0.6, or remove it")
         for mode in self.modes:
             if mode not in MODES:
                 raise ConfigError(f"unknown mode {mode!r}.", key="modes",
