@@ -178,6 +178,14 @@ class GridAStarPlanner:
                                 producer=producer, extra=extra)
 
 
+def frame_sizes(queries: Sequence[PlanningQuery]) -> dict[str, tuple[int, int]]:
+    """frame id -> (height, width) of every query frame with an image (each file checked once)."""
+    from ingest.validate import check_image_file
+
+    firsts = {q.frame_id: q for q in queries if q.image_path is not None}
+    return {fid: check_image_file(q.image_path) for fid, q in firsts.items() if q.image_path is not None}
+
+
 def check_costmaps(planner: GridAStarPlanner, queries: Sequence[PlanningQuery],
                    frame_sizes: Mapping[str, tuple[int, int]] | None = None) -> None:
     """Before any record is written: every query frame's cost map loads and validates (no NaN,
@@ -234,10 +242,6 @@ def plan_flight(flight: Any, out: Any, settings: PlanSettings | None = None, *,
                 raise DataFormatError(f"frames {sorted(unknown)} are not in flight {fd.name!r}.",
                                       path=fd.root, fix="give frame ids listed in frames.csv")
             queries = [q for q in queries if q.frame_id in wanted]
-    from ingest.validate import check_image_file
-
     planner = GridAStarPlanner(CostmapSource(costmap_dir, costmap_file), settings, family)
-    sizes = {q.frame_id: check_image_file(q.image_path) for q in {q.frame_id: q for q in queries}.values()
-             if q.image_path is not None}
     return plan_queries(planner, queries, out, drop_unlisted=drop_unlisted, progress=progress,
-                        frame_sizes=sizes)
+                        frame_sizes=frame_sizes(queries))

@@ -32,7 +32,7 @@ import os
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import ExitStack
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Protocol, runtime_checkable
@@ -240,7 +240,6 @@ class LogSummary:
     status_counts: dict[str, dict[str, int]]
     reconsidered: dict[str, int]
     stats: ReconcileStats
-    methods: tuple[str, ...] = field(default=())
 
     @property
     def n_stale(self) -> int:
@@ -315,6 +314,5 @@ def plan_into_log(planner: BatchPlanner, queries: Iterable[PlanningQuery], log: 
         if rec.extra.get("reconsidered"):
             recon[rec.method] += 1
     log.compact(list(expected))
-    methods = tuple(dict.fromkeys(k[1] for k in expected))
     return LogSummary(len(qs), len(qs) - len(todo), planned, {m: dict(c) for m, c in counts.items()},
-                      dict(recon), stats, methods)
+                      dict(recon), stats)

@@ -26,8 +26,13 @@ class AStarSettings:
 
 
 def jobs(ctx: Any) -> list[PlanJob]:
-    from baselines.astar_batch import CostmapSource, GridAStarPlanner, PlanSettings, check_costmaps
-    from ingest.validate import check_image_file
+    from baselines.astar_batch import (
+        CostmapSource,
+        GridAStarPlanner,
+        PlanSettings,
+        check_costmaps,
+        frame_sizes,
+    )
 
     s = ctx.settings
     flights, queries = test_queries(ctx)
@@ -36,9 +41,7 @@ def jobs(ctx: Any) -> list[PlanJob]:
     for name, qs in by_flight(queries).items():
         planner = GridAStarPlanner(CostmapSource(costmap.flight_dir(name)),
                                    PlanSettings(connectivity=s.connectivity))
-        sizes = {q.frame_id: check_image_file(q.image_path) for q in {q.frame_id: q for q in qs}.values()
-                 if q.image_path is not None}
-        check_costmaps(planner, qs, sizes)  # every map of every flight before anything is written
+        check_costmaps(planner, qs, frame_sizes(qs))  # every map of every flight before anything is written
         out.append(PlanJob(planner, qs, f"astar_{name}", f"{planner.method}/{name}"))
     return out
 

@@ -154,13 +154,6 @@ def specs() -> list[PlannerSpec]:
     return list(_SPECS.values())
 
 
-def spec(name: str) -> PlannerSpec:
-    found = {s.name: s for s in specs()}
-    if name not in found:
-        raise KeyError(f"no planner {name!r} (registered: {', '.join(found)})")
-    return found[name]
-
-
 def planning_stages() -> list[str]:
     return [s.stage for s in specs()]
 
@@ -209,13 +202,13 @@ def planners_from_mapping(data: Any, path: str | Path | None = None) -> Any:
     old flat keys such as ``astar_connectivity`` go into their section)."""
     from scenes.config import from_dict
 
+    tp = planners_type()
+    if isinstance(data, tp):
+        return data
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
         raise ConfigError(f"expected a mapping, got {data!r}.", key="planners", path=path)
-    tp = planners_type()
-    if isinstance(data, tp):
-        return data
     ss = specs()
     out: dict[str, Any] = {}
     legacy = {old: (s.section, new) for s in ss for old, new in s.legacy.items()}
@@ -288,5 +281,5 @@ def model_ids(cfg: Any) -> dict[str, str]:
 
 __all__ = ["PlanJob", "PlannerSpec", "ReportNote", "by_flight", "check_run_config", "chosen_tau",
            "family_labels", "model_ids", "run_planner",
-           "planners_from_mapping", "planners_type", "planning_stages", "register", "spec", "specs",
+           "planners_from_mapping", "planners_type", "planning_stages", "register", "specs",
            "test_queries", "unregister"]
