@@ -7,16 +7,21 @@ once all are written; an empty table needs --force to replace a good one.
 from __future__ import annotations
 
 import errno
+import re
 from pathlib import Path
 
 import pytest
 
 from pipeline.cli import main
 
+_CLOCK = re.compile(rb"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d(?:\+00:00)?")
+
 
 def _snapshot(root: Path) -> dict[str, bytes | None]:
-    """Every path under ``root`` (folders as None) with its bytes."""
-    return {str(p.relative_to(root)): (p.read_bytes() if p.is_file() else None)
+    """Every path under ``root`` (folders as None) with its bytes, the manifest's creation time
+    (written into the manifest and the tables' notes) masked: a rerun a second later is the
+    same result."""
+    return {str(p.relative_to(root)): (_CLOCK.sub(b"<time>", p.read_bytes()) if p.is_file() else None)
             for p in sorted(root.rglob("*"))}
 
 
