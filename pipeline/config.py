@@ -132,6 +132,8 @@ class RunConfig:
     costs: dict[str, Any] = field(default_factory=dict)
     registration: dict[str, Any] = field(default_factory=dict)
     tracks: TracksStage = field(default_factory=TracksStage)
+    closed_loop: Any = field(default_factory=lambda: _closed_loop_stage({}))
+    """``closed_loop``: :class:`pipeline.closed_loop.ClosedLoopStage`."""
     segmentation: SegmentationStage = field(default_factory=SegmentationStage)
     planners: Any = field(default_factory=lambda: planners_from_mapping({}))
     """One section per registered planner (:func:`pipeline.planners.registry.planners_type`)."""
@@ -141,6 +143,8 @@ class RunConfig:
     report_queries: int = 3
 
     def __post_init__(self) -> None:
+        if not type(self.closed_loop).__name__ == "ClosedLoopStage":
+            object.__setattr__(self, "closed_loop", _closed_loop_stage(self.closed_loop))
         if not isinstance(self.planners, planners_type()):
             object.__setattr__(self, "planners", planners_from_mapping(self.planners))
         if not self.flights:
@@ -157,6 +161,18 @@ class RunConfig:
             raise ConfigError(f"report_queries must be an integer >= 0 (queries drawn in the report), "
                               f"got {self.report_queries!r}.", key="report_queries",
                               fix="set e.g. report_queries: 3, or 0 for none")
+
+
+def _closed_loop_stage(value: Any) -> Any:
+    """``closed_loop`` (a mapping, or true/false for ``enabled``) -> its dataclass."""
+    from pipeline.closed_loop import ClosedLoopStage
+
+    if isinstance(value, bool):
+        value = {"enabled": value}
+    if not isinstance(value, dict):
+        raise ConfigError(f"{value!r} is not a mapping.", key="closed_loop",
+                          fix="closed_loop: {modes: [open, replan]} or closed_loop: false")
+    return from_dict(ClosedLoopStage, value, prefix="closed_loop.")
 
 
 def _is_int(value: Any) -> bool:

@@ -133,6 +133,16 @@ class TracksOutputs(StageOutputs):
         return self.dir / "references_executed.jsonl"
 
 
+class ClosedLoopOutputs(StageOutputs):
+    """``closed_loop``: every method's path executed in the sample world (one JSONL per flight)."""
+
+    def flight_file(self, flight: str) -> Path:
+        return self.dir / f"{flight}.jsonl"
+
+    def files(self) -> list[Path]:
+        return sorted(self.dir.glob("*.jsonl"))
+
+
 class SegmentOutputs(StageOutputs):
     """``segment``: the trained model, its summary, and predictions per test frame."""
 
@@ -245,6 +255,7 @@ class RunLayout:
         self.segment = SegmentOutputs(r, "segment")
         self.costmap = CostmapOutputs(r, "costmap")
         self.plans = {name: PlanOutputs(r, name) for name in planning_stages()}
+        self.closed_loop = ClosedLoopOutputs(r, "closed_loop")
         self.score = ScoreOutputs(r, "score")
         self.report = ReportOutputs(r, "report")
 

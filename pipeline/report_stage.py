@@ -428,6 +428,51 @@ def overlay_section(d: ReportData) -> Section:
     return sec
 
 
+def closed_loop_section(d: ReportData) -> Section | None:
+    """The closed-loop table and the driven tracks of each method over one query's frame (the
+    query whose methods' outcomes differ most; ties: the first)."""
+    from eval.closed_loop import closedloop_labels, closedloop_table, context_lines, load_executions
+    from eval.figures import plot_paths
+
+    ctx = d.ctx
+    out = ctx.soft("closed_loop") if "closed_loop" in ctx.stage.soft_reads else None
+    if out is None or not out.files():
+        return None
+    df, _ = load_executions([out.dir])
+    if df.empty:
+        return None
+    lab = closedloop_labels(list(dict.fromkeys(df["method"])), labels(set(df["method"])))
+    tbl = closedloop_table(df, lab, context_lines([ctx.run_manifest]), seed=ctx.cfg.seeds.bootstrap)
+    sec = Section("Closed loop: the paths driven", [
+        "Each method's path for every test query (PathGuides 1-5), executed by the sample world's own UGV: "
+        "the same pure-pursuit controller, dynamics, slip and safety layer that drove the flight, from the "
+        "UGV's true pose at the planning frame, with the people and animals moving as they did. `open` drives "
+        "the path planned once; `replan` plans again with the same method on the current view every "
+        f"{ctx.cfg.closed_loop.replan_every_s:g} s (VLM rows: open only). The paper could not run this: its "
+        "reconsidered paths were never executed."], [_emit(d, tbl, "closedloop")])
+    spread = df.groupby("query_id")["success"].agg(lambda s: min(s.mean(), 1 - s.mean()))
+    qid = str(spread.sort_values(ascending=False, kind="stable").index[0])
+    recs = df[df["query_id"] == qid]
+    flight, fid = str(recs["dataset"].iloc[0]), str(recs["frame_id"].iloc[0])
+    fd = ctx.read("data").flights()[flight]
+    q = next(x for x in fd.queries() if x.query_id == qid)
+    tracks = {}
+    for r in _execution_tracks(out.flight_file(flight), qid):
+        tracks[f"{lab.get(r['method'], r['method'])} ({r['mode']}: {r['status']})"] = np.asarray(r["track_px"])
+    p = plot_paths(d.fig_dir / "closed_loop_tracks.png", image=fd.sequence.frame(fid).load_rgb(),
+                   methods={k: v for k, v in tracks.items() if len(v) >= 2}, start=q.start_xy, target=q.target_xy,
+                   title=f"{qid}: driven tracks")
+    sec.images.append((f"{qid}: the track the UGV drove for each method and mode (status in the legend).", p))
+    d.written["figures"].append(p.name)
+    return sec
+
+
+def _execution_tracks(path: Path, query_id: str) -> list[dict[str, Any]]:
+    from pipeline.closed_loop import read_executions
+
+    return [r for r in read_executions(path) if r["query_id"] == query_id]
+
+
 def manifest_section(d: ReportData) -> Section:
     manifest = d.ctx.run_manifest
     man = {k: manifest.get(k) for k in ("created_utc", "config_hash", "git_sha", "seeds", "model_ids",
@@ -454,7 +499,7 @@ def stage_report(ctx: StageContext) -> dict[str, Any]:
                    context_from_manifests([read_json(score.manifest("pathguide"))]),
                    [c for c in ("feasible", "collision_frac", "min_clearance_px") if c in pq_pg.columns])
     sections = [summary_section(d), *planner_notes_section(d)]
-    builders = (physical_section, track_truth_section, calibration_section, planner_section,
+    builders = (physical_section, track_truth_section, closed_loop_section, calibration_section, planner_section,
                 traversability_section, segmentation_section, registration_section, overlay_section,
                 manifest_section)
     sections += [s for b in builders if (s := b(d)) is not None]

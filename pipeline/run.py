@@ -15,8 +15,9 @@ planner registry (:mod:`pipeline.planners`), one per enabled planner.
 8. ``plan_astar``  SegFormer + A* (one record per query)
 9. ``plan_cudav``  classical UDAV: stochastic A* samples -> medoid -> uncertainty -> reconsideration
 10. ``plan_vlm``   Qwen2.5-VL deterministic / medoid / UDAV (only with a VLM backend)
-11. ``score``      every prediction against PathGuides and against executed tracks
-12. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
+11. ``closed_loop`` every method's path driven by the sample world's UGV (open and replanning)
+12. ``score``      every prediction against PathGuides and against executed tracks
+13. ``report``     tables (CSV/Markdown/LaTeX/JSON), figures, report.md / report.html
 """
 
 from __future__ import annotations
@@ -264,6 +265,15 @@ def planning_stage(spec: PlannerSpec, cfg: RunConfig) -> Stage:
                  description=spec.describe(cfg), settings=f"planners.{spec.section}")
 
 
+def has_closed_loop_world(cfg: RunConfig) -> bool:
+    """Some flight of ``cfg`` has a world to drive in: a synthetic entry, or a flight folder with
+    the sample world's ``ground_truth/`` (real flights have none: no closed_loop stage)."""
+    from synthetic.truth import has_ground_truth
+
+    return any(fl.synthetic is not None or (fl.path is not None and has_ground_truth(fl.path))
+               for fl in cfg.flights)
+
+
 def build_stages(cfg: RunConfig) -> list[Stage]:
     """The stages of ``cfg``, each with its declared config keys and reads; one planning stage
     per enabled planner of the registry (:mod:`pipeline.planners`)."""
@@ -295,10 +305,20 @@ def build_stages(cfg: RunConfig) -> list[Stage]:
     stages += [planning_stage(s, cfg) for s in planners]
     hard = tuple(s.stage for s in planners if s.required)
     soft = tuple(s.stage for s in planners if not s.required)
+    if cfg.closed_loop.enabled and has_closed_loop_world(cfg):
+        from pipeline.closed_loop import stage_closed_loop
+
+        stages.append(Stage("closed_loop", stage_closed_loop,
+                            config=("closed_loop", "costs", "planners.astar", "planners.classical_udav",
+                                    "seeds.sampling", "segmentation.enabled", "segmentation.source"),
+                            reads=("data", "split", *hard),
+                            soft_reads=(*soft, *(("segment",) if predicted else ())),
+                            description="every method's path driven by the sample world's UGV"))
     stages.append(Stage("score", stage_score, config=(WHOLE,),
                         reads=("data", "split", "tracks", *hard), soft_reads=soft,
                         description="score against PathGuides and executed tracks"))
-    report_soft = ("register", *(("segment",) if predicted else ()), "costmap", *soft)
+    report_soft = ("register", *(("segment",) if predicted else ()), "costmap", *soft,
+                   *(("closed_loop",) if any(s.name == "closed_loop" for s in stages) else ()))
     stages.append(Stage("report", stage_report, config=(WHOLE,),
                         reads=("data", "split", "tracks", *hard, "score"), soft_reads=report_soft,
                         description="tables, figures, report"))

@@ -60,6 +60,16 @@ class SyntheticConfig:
     """Minimum distance a drawn alternative PathGuide keeps from any obstacle pixel."""
     density: float = 1.0
     """Multiplier on the number of trees, rocks, benches, people and animals."""
+    terrain: str = "meadow"
+    """The terrain kind (a name; :data:`synthetic.terrains.TERRAINS` holds the presets)."""
+    pond_factor: float = 1.0
+    """Multiplier on the number of ponds (1-2 by default); the next four likewise."""
+    barrier_factor: float = 1.0
+    rock_factor: float = 1.0
+    bench_factor: float = 1.0
+    tree_factor: float = 1.0
+    stream_chance: float = 0.7
+    """Probability of a stream beside the trail."""
     trail_obstacles_per_100m: float = 14.0
     """Rocks lying on the trail or at its edge, per 100 m of trail (times ``density``)."""
     crossers: int = 2
@@ -96,6 +106,12 @@ class SyntheticConfig:
             ("crossers", self.crossers >= 0, ">= 0"),
             ("operator_every_s", self.operator_every_s > 0, "> 0"),
             ("trail_obstacles_per_100m", self.trail_obstacles_per_100m >= 0, ">= 0"),
+            ("pond_factor", self.pond_factor >= 0, ">= 0"),
+            ("barrier_factor", self.barrier_factor >= 0, ">= 0"),
+            ("rock_factor", self.rock_factor >= 0, ">= 0"),
+            ("bench_factor", self.bench_factor >= 0, ">= 0"),
+            ("tree_factor", self.tree_factor >= 0, ">= 0"),
+            ("stream_chance", 0 <= self.stream_chance <= 1, "in [0, 1]"),
             ("trail_meander_m", self.trail_meander_m >= 0, ">= 0"),
             ("trail_wavelength_m", 0 < self.trail_wavelength_m[0] <= self.trail_wavelength_m[1],
              "(low, high) with 0 < low <= high"),

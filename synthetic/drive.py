@@ -98,8 +98,12 @@ class Controller:
     """
 
     def __init__(self, config: RobotConfig, px_per_m: float, cruise_mps: float,
-                 lethal_distance: NDArray[np.float32], agents: AgentsAt, rng: np.random.Generator) -> None:
+                 lethal_distance: NDArray[np.float32], agents: AgentsAt, rng: np.random.Generator,
+                 *, safety: bool = True) -> None:
         self.cfg = config
+        self.safety = safety
+        self.sample: Callable[[NDArray[np.float32], NDArray[np.float64]], NDArray[np.float64]] = sample_field
+        """The distance field's sampler (bilinear); the closed loop swaps in a faster one."""
         self.k = px_per_m
         self.cruise = min(cruise_mps, config.max_speed_mps) * px_per_m
         self.dist = lethal_distance
@@ -114,6 +118,9 @@ class Controller:
         self._agent_block: int | None = None
         self.arrived = False
         self.blocked_steps = 0
+        self.override: str | None = None
+        """What the safety layer overrode in the last :meth:`step`: None (the commanded step was
+        taken), ``"static"`` (it led too close to a lethal cell), ``"agent"`` or ``"outside"``."""
 
     @property
     def idle(self) -> bool:
@@ -135,29 +142,37 @@ class Controller:
     def safe(self, xy: NDArray[np.float64], t: float, frm: NDArray[np.float64] | None = None) -> bool:
         """The robot's centre at ``xy`` keeps ``body_radius`` from lethal cells and agents; a
         robot already closer than that (coming ``frm``) may move away or squeeze along (see
-        below), and never into a lethal cell."""
+        below), and never into a lethal cell. With ``safety=False`` only the world's edge
+        stops it (closed-loop experiments without the safety layer)."""
+        return self.blocker(xy, t, frm) is None
+
+    def blocker(self, xy: NDArray[np.float64], t: float, frm: NDArray[np.float64] | None = None) -> str | None:
+        """Why a step to ``xy`` is unsafe (:meth:`safe`): ``"outside"`` the world, ``"static"``
+        (a lethal cell), ``"agent"``; None when it is safe."""
         h, w = self.dist.shape
         if not (0 <= xy[0] <= w - 1 and 0 <= xy[1] <= h - 1):
-            return False
+            return "outside"
+        if not self.safety:
+            return None
         body = self.cfg.body_radius_m * self.k
-        d_new = float(sample_field(self.dist, xy[None])[0])
+        d_new = float(self.sample(self.dist, xy[None])[0])
         if d_new < body - 0.5:  # half a pixel of slack: sliding along an edge is not blocked
             # closer than its radius, the robot may move away, or squeeze along a gap (losing at
             # most 0.1 px a step, never nearer than half its radius); never into a lethal cell
-            d_old = float(sample_field(self.dist, frm[None])[0]) if frm is not None else 0.0
+            d_old = float(self.sample(self.dist, frm[None])[0]) if frm is not None else 0.0
             if d_new < 0.5 * body or d_new < d_old - 0.1:
-                return False
+                return "static"
         centres, radii = self.agents(t)
         if len(centres):
             d = np.hypot(*(centres - xy).T)
             close = d < radii + body
             if np.any(close):
                 if frm is None:
-                    return False
+                    return "agent"
                 d_old_a = np.hypot(*(centres - frm).T)
                 if np.any(close & (d <= d_old_a)):
-                    return False
-        return True
+                    return "agent"
+        return None
 
     def _round(self, st: RobotState, obstacle: NDArray[np.float64] | None, goal: NDArray[np.float64],
                w_max: float) -> tuple[float, float]:
@@ -187,7 +202,7 @@ class Controller:
         k, body = self.k, self.cfg.body_radius_m * self.k
         ang = np.linspace(-math.pi, math.pi, 24, endpoint=False)
         probes = st.xy + 0.6 * k * np.column_stack([np.cos(ang), np.sin(ang)])
-        room = np.minimum(sample_field(self.dist, probes), body + 0.5 * k)
+        room = np.minimum(self.sample(self.dist, probes), body + 0.5 * k)
         to_goal = math.atan2(goal[1] - st.xy[1], goal[0] - st.xy[0])
         best = float(ang[int(np.argmax(room + 2.0 * np.cos(ang - to_goal)))])
         alpha = (best - st.heading + math.pi) % (2 * math.pi) - math.pi
@@ -198,7 +213,7 @@ class Controller:
     def _grad(self, xy: NDArray[np.float64]) -> tuple[float, float]:
         """(d/dy, d/dx) of the obstacle distance field at ``xy`` (central differences, 1 px)."""
         e = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-        d = sample_field(self.dist, xy[None] + e)
+        d = self.sample(self.dist, xy[None] + e)
         return 0.5 * float(d[2] - d[3]), 0.5 * float(d[0] - d[1])
 
     def _commands(self, st: RobotState, t: float) -> tuple[float, float]:
@@ -222,7 +237,7 @@ class Controller:
         if abs(alpha) > math.radians(100):
             return 0.0, math.copysign(w_max, alpha)
         body = cfg.body_radius_m * k
-        near = float(sample_field(self.dist, st.xy[None])[0])
+        near = float(self.sample(self.dist, st.xy[None])[0])
         if self._streak >= 2 and near < body + 0.3 * k:
             return self._escape(st, goal, w_max)
         if near >= body + 0.3 * k and self._wait_s <= 3.0:
@@ -274,6 +289,7 @@ class Controller:
         heading = st.heading + omega * dt + self.rng.normal(0.0, math.radians(cfg.heading_noise_dps)
                                                             * math.sqrt(dt))
         v_real = float(np.clip(v * (1.0 + self.rng.normal(0.0, cfg.slip)), 0.0, cfg.max_speed_mps * k))
+        self.override = None
         if v_real <= 0:
             return RobotState(st.xy.copy(), heading, v, omega)
         # an unsafe step is steered along the obstacle, within what is left of this step's
@@ -282,9 +298,12 @@ class Controller:
         for dh in (0.0, 0.5 * hi, hi, 0.5 * lo, lo):
             h2 = heading + dh
             nxt = st.xy + v_real * dt * np.array([math.cos(h2), math.sin(h2)])
-            if self.safe(nxt, t + dt, st.xy):
+            why = self.blocker(nxt, t + dt, st.xy)
+            if why is None:
                 self._streak = 0
                 return RobotState(nxt, h2, v, omega + dh / dt)
+            if dh == 0.0:
+                self.override = why
         self.blocked_steps += 1
         self._streak += 1
         return RobotState(st.xy.copy(), heading, 0.0, omega)

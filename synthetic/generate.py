@@ -235,9 +235,9 @@ class FlightSimulator:
     and ``guides``; per control tick: ``drive_log`` rows of ``drive.csv``.
     """
 
-    def __init__(self, out: Path, cfg: SyntheticConfig) -> None:
+    def __init__(self, out: Path | None, cfg: SyntheticConfig) -> None:
         self.t_start = time.perf_counter()
-        self.out, self.cfg = out, cfg
+        self._out, self.cfg = out, cfg
         # one generator for the whole set-up; the draws below come in a fixed order
         self.rng = np.random.default_rng(cfg.seed)
         self.n = cfg.n_frames
@@ -249,8 +249,16 @@ class FlightSimulator:
         self._schedule_frames()
         self._draw_frame_effects()
         self._start_ugv()
-        (out / "frames").mkdir(parents=True, exist_ok=True)
-        (out / GT_DIR / "masks").mkdir(parents=True, exist_ok=True)
+        if out is not None:  # None: the world alone, to drive in again (synthetic.closed_loop)
+            (out / "frames").mkdir(parents=True, exist_ok=True)
+            (out / GT_DIR / "masks").mkdir(parents=True, exist_ok=True)
+
+    @property
+    def out(self) -> Path:
+        """The scratch folder the flight is written to (none for a world built to drive in)."""
+        if self._out is None:
+            raise RuntimeError("this simulator was built without an output folder (the world alone)")
+        return self._out
 
     # -- set-up phases (constructor) ---------------------------------------------------------
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -27,6 +27,7 @@ class GroundTruth:
         ugv_world: frame id -> (2,) float64 UGV centre in world px.
         timestamp_s: frame id -> seconds since the flight's start.
         root: the ``ground_truth`` folder.
+        ugv_heading_deg: frame id -> the UGV's true heading (degrees, x towards y, world px).
     """
 
     frame_ids: tuple[str, ...]
@@ -36,6 +37,7 @@ class GroundTruth:
     ugv_world: dict[str, NDArray[np.float64]]
     timestamp_s: dict[str, float]
     root: Path
+    ugv_heading_deg: dict[str, float] = field(default_factory=dict)
 
     def H_world_from_frame(self, frame_id: str) -> NDArray[np.float64]:
         H = np.linalg.inv(self.H_frame_from_world[frame_id])
@@ -70,13 +72,14 @@ def read_ground_truth(flight_root: str | Path) -> GroundTruth:
     ugv_world: dict[str, NDArray[np.float64]] = {}
     order: list[str] = []
     stamps: dict[str, float] = {}
+    headings: dict[str, float] = {}
     path = root / "ugv_gt.csv"
     if not path.is_file():
         raise MissingFileError(path, "ground-truth UGV track")
     with path.open(newline="", encoding="utf-8") as fh:
         for line, row in enumerate(csv.DictReader(fh), start=2):
             try:
-                _ = [float(row[k]) for k in ("timestamp_s", "x_px", "y_px", "world_x", "world_y")]
+                _ = [float(row[k]) for k in ("timestamp_s", "x_px", "y_px", "world_x", "world_y", "heading_deg")]
             except (KeyError, TypeError, ValueError):
                 raise DataFormatError(f"bad row {row!r}.", path=path, line=line) from None
             fid = row["frame_id"]
@@ -84,7 +87,8 @@ def read_ground_truth(flight_root: str | Path) -> GroundTruth:
             ugv_xy[fid] = np.array([float(row["x_px"]), float(row["y_px"])])
             ugv_world[fid] = np.array([float(row["world_x"]), float(row["world_y"])])
             stamps[fid] = float(row["timestamp_s"])
-    return GroundTruth(tuple(order), hfw, pairs, ugv_xy, ugv_world, stamps, root)
+            headings[fid] = float(row["heading_deg"])
+    return GroundTruth(tuple(order), hfw, pairs, ugv_xy, ugv_world, stamps, root, headings)
 
 
 def has_ground_truth(flight_root: str | Path) -> bool:

@@ -251,7 +251,8 @@ class WorldBuilder:
             r = cfg.px(rng.uniform(2.5, 5.0))
             return Polygon(blob(c[0], c[1], r, rng, 0.35, 64)).buffer(0), r
         water_tile = self.water_tile
-        for geom, _ in self.attempt(make_pond, 1 + int(rng.random() < 0.6 * cfg.density), 1.5):
+        n_ponds = int(round((1 + int(rng.random() < 0.6 * cfg.density)) * cfg.pond_factor))
+        for geom, _ in self.attempt(make_pond, n_ponds, 1.5):
             poly = _poly_xy(geom)
             rim = _poly_xy(geom.buffer(cfg.px(0.35)))
             paint(self.rgb, None, self.origin, rim, (92, 80, 58), opacity=0.8)
@@ -278,7 +279,7 @@ class WorldBuilder:
             offset = side * (trail.half_width_px + cfg.px(rng.uniform(4.5, 7.0)) + wiggle)
             line = LineString(trail.at(ss) + normal * offset[:, None]).simplify(0.5)
             return line.buffer(cfg.px(rng.uniform(0.45, 0.8))), None
-        if rng.random() < 0.7:
+        if rng.random() < cfg.stream_chance:
             for geom, _ in self.attempt(make_stream, 1, 1.0, tries=10):
                 poly = _poly_xy(geom)
                 rim = _poly_xy(geom.buffer(cfg.px(0.3)))
@@ -298,7 +299,8 @@ class WorldBuilder:
             length = cfg.px(rng.uniform(5.0, 11.0))
             local = rect(length, cfg.px(0.22))
             return Polygon(transform(local, c[0], c[1], ang)), (c, ang, length)
-        for geom, (c, ang, _length) in self.attempt(make_barrier, 1 + int(rng.random() < 0.5), 1.0):
+        n_barriers = int(round((1 + int(rng.random() < 0.5)) * cfg.barrier_factor))
+        for geom, (c, ang, _length) in self.attempt(make_barrier, n_barriers, 1.0):
             poly = _poly_xy(geom)
             shadow = poly + SUN * cfg.px(0.5)
             paint(self.rgb, None, self.origin, shadow, _darken(0.6), opacity=0.8)
@@ -332,7 +334,7 @@ class WorldBuilder:
             c = placer.sample_point()
             r = cfg.px(rng.uniform(0.25, 0.9))
             return Polygon(blob(c[0], c[1], r, rng, 0.45, 18)).buffer(0), (c, r)
-        for geom, (c, r) in self.attempt(make_rock, self.count(1.0), 0.3):
+        for geom, (c, r) in self.attempt(make_rock, self.count(1.0 * cfg.rock_factor), 0.3):
             self._paint_rock(geom, c, r)
         return self.objects[n0:]
 
@@ -373,7 +375,8 @@ class WorldBuilder:
             c = placer.sample_point()
             ang = rng.uniform(0, np.pi)
             return Polygon(transform(rect(cfg.px(1.8), cfg.px(0.55)), c[0], c[1], ang)), (c, ang)
-        for geom, (c, ang) in self.attempt(make_bench, max(1, self.count(0.12)), 0.8):
+        for geom, (c, ang) in self.attempt(make_bench, max(int(cfg.bench_factor > 0),
+                                                                 self.count(0.12 * cfg.bench_factor)), 0.8):
             poly = _poly_xy(geom)
             paint(self.rgb, None, self.origin, poly + SUN * cfg.px(0.6), _darken(0.55), opacity=0.9)
             d = np.array([-np.sin(ang), np.cos(ang)])
@@ -403,7 +406,7 @@ class WorldBuilder:
                 discs.append(Point(c[0] + d * np.cos(a), c[1] + d * np.sin(a)).buffer(
                     r * rng.uniform(0.22, 0.42), 12))
             return shapely.union_all(discs).simplify(0.5), (c, r)
-        for geom, (c, r) in self.attempt(make_tree, self.count(0.5), 0.6):
+        for geom, (c, r) in self.attempt(make_tree, self.count(0.5 * cfg.tree_factor), 0.6):
             poly = _poly_xy(geom)
             paint(self.rgb, None, self.origin, poly + SUN * r * 0.9, _darken(0.5), opacity=0.85)
             g = rng.uniform(0.8, 1.15)

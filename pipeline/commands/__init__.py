@@ -6,4 +6,4 @@ new file; ``ORDER`` fixes the order in ``udav --help``.
 """
 
 ORDER = ("demo", "run", "sample", "ingest", "register", "tracks", "segment", "costmap", "plan",
-         "finetune", "score", "tables", "figures")
+         "finetune", "score", "tables", "figures", "bench")

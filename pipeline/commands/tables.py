@@ -16,7 +16,7 @@ from scenes.errors import ConfigError
 from scenes.methods import HUMAN, MethodKind, families, medoids, sweep_of, try_parse
 from scenes.names import check_name
 
-NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired", "zeroshot")
+NAMES = ("summary", "finetuning", "latency", "planner", "physical", "crop", "paired", "zeroshot", "closedloop")
 
 
 def _pairs(items: list[str] | None, flag: str, cast: type = str) -> dict[str, object]:
@@ -49,7 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "UDAV method's tau is read from its name; --method NAME=LABEL (repeatable, in row "
                        "order) picks and labels rows.")
     p.add_argument("--scores", nargs="+", required=True, type=Path, metavar="DIR",
-                   help="score folders written by `udav score`")
+                   help="score folders written by `udav score`; for --table closedloop, the run's "
+                   "closed_loop folders (RUN/closed_loop: per-flight, mode and method rows plus Combined)")
     p.add_argument("--table", required=True, choices=NAMES)
     p.add_argument("--out", required=True, type=Path, metavar="DIR")
     p.add_argument("--method", action="append", metavar="NAME=LABEL",
@@ -126,8 +127,35 @@ def _n_rows(path: Path) -> int:
     return len(rows) if isinstance(rows, list) else 0
 
 
+def _closedloop(args: argparse.Namespace) -> T.ScoreTable:
+    from eval.closed_loop import closedloop_labels, closedloop_table, context_lines, load_executions
+    from eval.labels import labels
+    from pipeline.planners.registry import family_labels
+
+    df, manifests = load_executions(args.scores)
+    methods = {k: str(v) for k, v in _pairs(args.method, "--method").items()}
+    if not methods:
+        names = list(dict.fromkeys(df["method"]))
+        methods = closedloop_labels(names, labels(set(names), family_labels()))
+    return closedloop_table(df, methods, context_lines(manifests), n_boot=min(args.n_boot, 10_000), seed=args.seed)
+
+
+def _write(args: argparse.Namespace, table: T.ScoreTable, source: Path) -> int:
+    stem = args.name or table.name
+    existing = args.out / f"{stem}.json"
+    refuse_empty(len(table.rows), f"rows for the {args.table} table", source=source,
+                 existing=existing, n_existing=_n_rows(existing), force=args.force)
+    with staged_dir(args.out) as tmp:  # all four files written before any replaces an old one
+        paths = [args.out / p.name for p in table.write(tmp, stem)]
+    print(table.to_markdown())
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     _check_name(args)
+    if args.table == "closedloop":
+        return _write(args, _closedloop(args), args.scores[0])
     df, manifests = load_scores(args.scores)
     ctx = T.context_from_manifests(manifests)
     methods = {k: str(v) for k, v in _pairs(args.method, "--method").items()}
@@ -184,12 +212,4 @@ def run(args: argparse.Namespace) -> int:
             table = T.paired_subset_table(df, args.baseline, methods, ctx, queries=queries,
                                           baseline_label=args.baseline_label, n_boot=args.n_boot,
                                           seed=args.seed)
-    stem = args.name or table.name
-    existing = args.out / f"{stem}.json"
-    refuse_empty(len(table.rows), f"rows for the {args.table} table", source=args.scores[0] / "per_query.csv",
-                 existing=existing, n_existing=_n_rows(existing), force=args.force)
-    with staged_dir(args.out) as tmp:  # all four files written before any replaces an old one
-        paths = [args.out / p.name for p in table.write(tmp, stem)]
-    print(table.to_markdown())
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 0
+    return _write(args, table, args.scores[0] / "per_query.csv")

@@ -19,4 +19,5 @@ segmentation:
 planners:
   # listed taus: this split has no validation frames, which taus: auto (the demo's) derives them from
   classical_udav: {enabled: true, k: 4, k_ref: 3, taus: [0.02, 0.05, 0.1], tau: 0.05}
+closed_loop: {workers: 1, max_queries: 5}   # serial (the kill test kills the driver mid-stage); 5 of 10 queries
 m: 16

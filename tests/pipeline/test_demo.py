@@ -51,7 +51,7 @@ def test_rerun_skips_everything_and_dry_run_explains(tiny_run: Path, capsys: pyt
                                                      ) -> None:
     assert main(["demo", "--config", "demo-tiny", "--out", str(tiny_run), "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert out.count("up to date") == 11 and "[run " not in out
+    assert out.count("up to date") == 12 and "[run " not in out
 
 
 def _free_port() -> int:

@@ -57,7 +57,7 @@ def test_toy_planner_rows_in_the_report_of_a_tiny_run(toy: None, tiny_run: Path,
     assert main(["demo", "--config", "demo-tiny", "--out", str(run)]) == 0
     lines = capsys.readouterr().out.splitlines()
     done = [ln.split()[1] for ln in lines if ln.startswith("[done]")]
-    assert done == ["plan_straight", "score", "report"]
+    assert done == ["plan_straight", "closed_loop", "score", "report"]  # closed_loop drives its paths too
     # the spec's audit reaches the run log and the stage summary
     warn = "straight.jsonl: straight lines ignore the terrain (a floor for the other planners)"
     assert [ln.split(None, 2)[1:] for ln in lines if ln.startswith("[warn]")] == [["plan_straight", warn]]
@@ -69,7 +69,7 @@ def test_toy_planner_rows_in_the_report_of_a_tiny_run(toy: None, tiny_run: Path,
     assert len(recs) == n_queries and {r["method"] for r in recs} == {"straight"}
     tables = run / "report" / "tables"
     for stem, col in (("main_planner_comparison", "Method"),
-                      ("actual_ugv_comparison", "Path compared with actual UGV")):
+                      ("actual_ugv_comparison", "Path compared with actual UGV"), ("closedloop", "Method")):
         with (tables / f"{stem}.csv").open() as fh:
             rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
         assert "Straight line" in [r[col] for r in rows], (stem, rows)

@@ -34,7 +34,7 @@ pytestmark = pytest.mark.slow
 
 TIMING_KEYS = frozenset({"latency_s", "latencies_s", "seconds", "elapsed_s"})
 ALL_STAGES = ["data", "split", "register", "tracks", "segment", "costmap", "plan_human", "plan_astar",
-              "plan_cudav", "score", "report"]
+              "plan_cudav", "closed_loop", "score", "report"]
 
 
 # ----------------------------------------------------------------------------- snapshots
@@ -164,20 +164,20 @@ MUTATIONS: dict[str, tuple[dict[str, Any], list[str]]] = {
     "cost_table": ({"costs": {"costs": {"background": 1.0, "water": LETHAL, "barrier": LETHAL,
                                         "vehicle": LETHAL, "person": LETHAL, "animal": LETHAL,
                                         "rock": 30.0, "bench": LETHAL, "tree": LETHAL}}},
-                   ["costmap", "plan_astar", "plan_cudav", "score", "report"]),
+                   ["costmap", "plan_astar", "plan_cudav", "closed_loop", "score", "report"]),
     "clearance": ({"costs": {"clearance": {"inscribed_radius": 2, "inflation_radius": 12,
                                            "cost_scaling_factor": 0.2, "inflation_cost": 50, "units": "px"}}},
-                  ["costmap", "plan_astar", "plan_cudav", "score", "report"]),
+                  ["costmap", "plan_astar", "plan_cudav", "closed_loop", "score", "report"]),
     "segmentation_epochs": ({"segmentation": {"config": {"train": {"epochs": 5}}}},
-                            ["segment", "costmap", "plan_astar", "plan_cudav", "score", "report"]),
-    "classical_udav_k": ({"planners": {"classical_udav": {"k": 3}}}, ["plan_cudav", "score", "report"]),
-    "taus": ({"planners": {"classical_udav": {"taus": [0.02, 0.05, 0.2]}}}, ["plan_cudav", "score", "report"]),
-    "seeds_sampling": ({"seeds": {"sampling": 1}}, ["plan_cudav", "score", "report"]),
+                            ["segment", "costmap", "plan_astar", "plan_cudav", "closed_loop", "score", "report"]),
+    "classical_udav_k": ({"planners": {"classical_udav": {"k": 3}}}, ["plan_cudav", "closed_loop", "score", "report"]),
+    "taus": ({"planners": {"classical_udav": {"taus": [0.02, 0.05, 0.2]}}}, ["plan_cudav", "closed_loop", "score", "report"]),
+    "seeds_sampling": ({"seeds": {"sampling": 1}}, ["plan_cudav", "closed_loop", "score", "report"]),
     "m": ({"m": 12}, ["score", "report"]),
     "robot_radius_m": ({"robot_radius_m": 0.5}, ["score", "report"]),
     "split_seed": ({"seeds": {"split": 1}},
-                   ["split", "tracks", "segment", "costmap", "plan_human", "plan_astar", "plan_cudav", "score",
-                    "report"]),
+                   ["split", "tracks", "segment", "costmap", "plan_human", "plan_astar", "plan_cudav",
+                    "closed_loop", "score", "report"]),
     "registration_detector": ({"registration": {"pair": {"detector": "orb"}}},
                               ["register", "tracks", "score", "report"]),
 }
@@ -255,6 +255,9 @@ KILLER = textwrap.dedent("""
     elif target == "score":
         import eval.outputs as m
         wrap(m, "write_score_dir")
+    elif target == "closed_loop":
+        import pipeline.closed_loop as m
+        wrap(m, "execute_query")
     from pipeline.cli import main
     sys.exit(main(["demo", "--config", "demo-tiny", "--out", sys.argv[1]]))
 """)
@@ -265,6 +268,7 @@ KILLS = {
     "plan_astar_torn": ("plan_astar", "append", 2, True),  # first A* frame ok, the second torn mid-write
     "plan_cudav_torn": ("plan_cudav", "append", 2, True),  # second batch of 8 queries torn
     "score": ("score", "score", 2, False),                 # pathguide scores written, executed not
+    "closed_loop": ("closed_loop", "closed_loop", 4, False),  # three queries driven, the fourth not
 }
 
 
@@ -281,7 +285,7 @@ def test_killed_run_resumes_to_identical_results(name: str, tiny_run: Path, tmp_
     assert proc.returncode == -9, proc.stdout[-2000:] + proc.stderr[-2000:]
     marker = json.loads((run / stage / "_stage.json").read_text())
     assert marker["status"] == "running"
-    if stage.startswith("plan"):
+    if stage.startswith("plan") or stage == "closed_loop":
         files = sorted((run / stage).glob("*.jsonl"))
         assert files
         text = "".join(p.read_text() for p in files)
