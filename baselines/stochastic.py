@@ -83,13 +83,15 @@ class StochasticConfig:
 
 
 def draw_class_mask(probs: NDArray[np.floating], block_px: int,
-                    rng: np.random.Generator) -> NDArray[np.uint8]:
-    """(C, H, W) probabilities -> (H, W) uint8 class ids, one shared uniform per block."""
+                    rng: np.random.Generator, cdf: NDArray[np.floating] | None = None) -> NDArray[np.uint8]:
+    """(C, H, W) probabilities -> (H, W) uint8 class ids, one shared uniform per block;
+    ``cdf``: their cumulative sum over classes, when the caller keeps it (K draws, one sum)."""
     c, h, w = probs.shape
     hb, wb = -(-h // block_px), -(-w // block_px)
     u = rng.random((hb, wb))
     u_px = np.repeat(np.repeat(u, block_px, axis=0), block_px, axis=1)[:h, :w]
-    cdf = np.cumsum(probs, axis=0)
+    if cdf is None:
+        cdf = np.cumsum(probs, axis=0)
     cls = (cdf <= u_px[None]).sum(axis=0)
     return np.minimum(cls, c - 1).astype(np.uint8)
 
@@ -122,6 +124,7 @@ class StochasticAStarSampler:
         self._digest = digest
         self._array_digests: dict[str, str] = {}
         self._cache: dict[str, tuple[NDArray[np.float64], NDArray[np.float32]]] = {}
+        self._cdf: tuple[str, NDArray[np.float64]] | None = None
         self.settings_hash = stable_hash("stochastic-astar", to_jsonable(self.config),
                                          self.cost_config.table_hash(), self.gsd_m)
 
@@ -153,12 +156,21 @@ class StochasticAStarSampler:
             p: NDArray[np.float64] = np.asarray(raw, dtype=np.float64)
             soft = expected_cost(p, self.cost_config)
             self._cache = {key: (p, soft)}  # one frame at a time: queries come frame by frame
+            self._cdf = None
         return self._cache[key]
 
+    def _cdf_of(self, query: PlanningQuery) -> NDArray[np.float64]:
+        """The cumulative class probabilities of the query's frame, summed once for all draws."""
+        probs, _ = self._frame(query)
+        if self._cdf is None or self._cdf[0] != query.frame_id:
+            self._cdf = (query.frame_id, np.cumsum(probs, axis=0))
+        return self._cdf[1]
+
     def _sampled_base(self, probs: NDArray[np.float64], soft: NDArray[np.float32],
-                      rng: np.random.Generator, block_px: int) -> NDArray[np.float32]:
+                      rng: np.random.Generator, block_px: int,
+                      cdf: NDArray[np.float64] | None = None) -> NDArray[np.float32]:
         if self.config.mode == "class_draw":
-            return base_cost_from_mask(draw_class_mask(probs, block_px, rng), self.cost_config)
+            return base_cost_from_mask(draw_class_mask(probs, block_px, rng, cdf), self.cost_config)
         costs = np.array(self.cost_config.class_costs(), dtype=np.float64)
         finite = np.isfinite(costs)
         z = rng.standard_normal(len(costs))
@@ -174,13 +186,15 @@ class StochasticAStarSampler:
                     region_box: tuple[int, int, int, int] | None = None) -> NDArray[np.float32]:
         """One sampled (H, W) float32 cost map; ``region_box`` (r0, c0, r1, c1) is refined."""
         probs, soft = self._frame(query)
-        base = self._sampled_base(probs, soft, rng, self.config.block_px)
+        cdf = self._cdf_of(query) if self.config.mode == "class_draw" else None
+        base = self._sampled_base(probs, soft, rng, self.config.block_px, cdf)
         if region_box is not None:
             r0, c0, r1, c1 = region_box
             if self.config.refine == "expected":
                 base[r0:r1, c0:c1] = soft[r0:r1, c0:c1]
             else:
-                fine = self._sampled_base(probs[:, r0:r1, c0:c1], soft[r0:r1, c0:c1], rng, 1)
+                fine = self._sampled_base(probs[:, r0:r1, c0:c1], soft[r0:r1, c0:c1], rng, 1,
+                                          None if cdf is None else cdf[:, r0:r1, c0:c1])
                 base[r0:r1, c0:c1] = fine
         return apply_clearance(base, self.cost_config, gsd_m=self.gsd_m)
 

@@ -17,10 +17,11 @@ LoopWorld.view`):
   medoid / UDAV at that tau (``planners.classical_udav`` settings) on the view's probabilities.
 
 The view's class probabilities (:class:`ViewPerception`): with ``segmentation.source:
-predicted``, the segment stage's model over the world mosaic (predicted once per flight;
-the static terrain as the model sees it), with the people and animals, who move, entered
-where they are at that moment as their class; otherwise the true classes (what the LabelMe
-labels give a real run). VLM methods are executed open loop only (replanning one would need
+predicted``, the segment stage's own predictions of the flight's test frames, mapped to the
+ground through their true homographies and averaged where they overlap (no new inference;
+ground none of them saw is unknown, uniform over the classes, which a planner avoids), with
+the people and animals, who move, entered where they are at that moment as their class;
+otherwise the true classes (what the LabelMe labels give a real run). VLM methods are executed open loop only (replanning one would need
 the backend at every replan; the stage says so in its summary).
 
 Outputs (``closed_loop/``): ``executions.jsonl``, one record per (query, method, mode):
@@ -123,7 +124,7 @@ class ViewPerception:
 
     @property
     def source(self) -> str:
-        return "true classes" if self.probs is None else "segmentation model over the world"
+        return "true classes" if self.probs is None else "segmentation of the test frames, on the ground"
 
     def __call__(self, v: Any) -> NDArray[np.float64]:
         h, w = v.mask.shape
@@ -131,6 +132,8 @@ class ViewPerception:
         if self.probs is None:
             return np.ascontiguousarray(eye[v.mask].transpose(2, 0, 1))
         out = np.asarray(self.probs[:, v.y0:v.y0 + h, v.x0:v.x0 + w], dtype=np.float64)
+        out = np.clip(out, 0.0, 1.0)  # float16 storage rounds a little past 1
+        out /= np.maximum(out.sum(axis=0, keepdims=True), 1e-12)
         moved = v.mask != self.world.mask[v.y0:v.y0 + h, v.x0:v.x0 + w]  # people and animals now
         if moved.any():
             out = out.copy()
@@ -138,15 +141,33 @@ class ViewPerception:
         return out
 
 
-def world_probabilities(segment: Any, world: Any) -> NDArray[np.float16]:
-    """The segment stage's best model over the world mosaic: (C, H, W) float16."""
-    from baselines.segmentation.checkpoint import load_segmenter, resolve_checkpoint
-    from baselines.segmentation.infer import predict_proba
+def world_probabilities(segment: Any, world: Any, frame_ids: list[str]) -> NDArray[np.float16]:
+    """The segment stage's predictions of the test frames ``frame_ids``, mapped to the ground
+    through each frame's true homography and averaged where frames overlap: (C, H, W) float16
+    over the world mosaic. Ground no test frame saw is unknown: uniform over the classes (so
+    mostly lethal mass: a replanner plans on ground the model has seen). No new inference."""
+    import cv2
 
-    loaded = load_segmenter(resolve_checkpoint(segment.model_dir, "best"), "best")
-    rgb = np.clip(np.rint(world.rgb), 0, 255).astype(np.uint8)
-    probs = predict_proba(loaded.model, rgb, loaded.infer, window=loaded.crop_size)
-    return probs.astype(np.float16)
+    from baselines.segmentation.infer import load_probabilities
+
+    h, w = world.mask.shape
+    acc: NDArray[np.float32] | None = None
+    seen = np.zeros((h, w), np.float32)
+    for fid in frame_ids:
+        probs, _ = load_probabilities(segment.probs_file(world.name, fid))
+        H = world.truth.H_world_from_frame(fid)
+        warp = [cv2.warpPerspective(np.ascontiguousarray(probs[c]), H, (w, h), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0.0) for c in range(len(probs))]
+        ones = cv2.warpPerspective(np.ones(probs.shape[1:], np.float32), H, (w, h), flags=cv2.INTER_NEAREST,
+                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        if acc is None:
+            acc = np.zeros((len(probs), h, w), np.float32)
+        acc += np.stack(warp)
+        seen += ones
+    if acc is None:
+        raise ValueError("no test frame to take the segmentation from")
+    out = np.where(seen > 0, acc / np.maximum(seen, 1e-6), np.float32(1.0 / len(acc)))
+    return out.astype(np.float16)
 
 
 # ----------------------------------------------------------------------------- replanners
@@ -225,7 +246,7 @@ def replannable(method: str) -> bool:
 
 # ----------------------------------------------------------------------------- records
 def execution_record(ex: Any, world: Any, query: PlanningQuery, method: str, mode: str, producer: str,
-                     reconsidered: bool | None) -> dict[str, Any]:
+                     reconsidered: bool | None, provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """The JSON record of one execution (module docstring): the track in the query frame's px."""
     from scenes.coords import apply_homography
 
@@ -238,7 +259,8 @@ def execution_record(ex: Any, world: Any, query: PlanningQuery, method: str, mod
     return {"query_id": query.query_id, "flight": query.flight, "frame_id": query.frame_id,
             "index": query.index, "method": method, "mode": mode, "status": ex.status, "reason": ex.reason,
             "metrics": ex.metrics, "events": ex.events, "reconsidered": reconsidered,
-            "track_px": np.round(track, 2).tolist(), "producer": {"hash": producer}}
+            "track_px": np.round(track, 2).tolist(), "producer": {"hash": producer},
+            "provenance": provenance or {}}
 
 
 def read_executions(path: str | Path, *, repair: bool = False) -> list[dict[str, Any]]:
@@ -300,7 +322,10 @@ def execute_query(world: Any, query: PlanningQuery, frame_size: tuple[int, int],
             producer = stable_hash("closed-loop", VERSION, dataclasses.asdict(cfg),
                                    None if rec is None else rec.producer.get("hash"), method)
             recon = None if rec is None else rec.extra.get("reconsidered")
-            out.append(execution_record(ex, world, query, method, mode, producer, recon))
+            prov = {"prediction_producer": None if rec is None else rec.producer.get("hash"),
+                    "world": world.name, "robot": dataclasses.asdict(world.robot),
+                    "perception": inputs.perceive.source if mode == "replan" else None}
+            out.append(execution_record(ex, world, query, method, mode, producer, recon, prov))
     return out
 
 
@@ -444,7 +469,8 @@ def stage_closed_loop(ctx: Any) -> dict[str, Any]:
         if not qs:
             continue
         world = LoopWorld(fd.root)
-        probs = world_probabilities(segment, world) if segment is not None else None
+        probs = (world_probabilities(segment, world, sorted({q.frame_id for q in qs}))
+                 if segment is not None else None)
         perceive = ViewPerception(world, len(ccfg.classes), probs)
         inputs = MethodInputs(preds, ccfg, scfg, ucfg_of, ctx.cfg.planners.astar.connectivity, perceive)
         frame = fd.sequence.frames[0]

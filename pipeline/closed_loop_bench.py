@@ -7,7 +7,8 @@ every planning frame is a query, planned by
 * **Human PathGuide**: the query's own PathGuide;
 * **A\\***: grid A* on the frame's expected-cost map;
 * **Classical medoid** (K = 5) and **Classical UDAV** (K_ref = 5): the stochastic A* sampler,
-  with tau the median of the world's medoid u_max (half the queries reconsidered);
+  with tau the median of the world's medoid u_max to two decimals (queries whose u_max lies
+  above it are reconsidered: about half, more where the rounding or ties fall below);
 
 and executed open loop and replanning (:mod:`pipeline.closed_loop`). There is no trained
 segmentation model here (one per world would dominate the time): the planners see the true
@@ -51,6 +52,8 @@ class BenchSettings:
     edge_sigma_m: float = 0.4
     modes: tuple[str, ...] = ("open", "replan")
     workers: int = 2
+    tiny: bool = False
+    """480x270 worlds at twice the gsd (:meth:`SyntheticConfig.tiny`): a smoke test."""
 
 
 def soft_probs(mask: NDArray[np.uint8], n_classes: int, sigma_px: float) -> NDArray[np.float32]:
@@ -70,8 +73,12 @@ def world_config(i: int, s: BenchSettings) -> Any:
 
     kind = KINDS[i % len(KINDS)]
     seed = s.seed + i
-    base = SyntheticConfig(seed=seed, n_frames=s.n_frames, annotate_every=s.annotate_every,
-                           lookahead_s=s.lookahead_s, name=f"{kind}-s{seed}")
+    if s.tiny:
+        base = SyntheticConfig.tiny(seed=seed, n_frames=s.n_frames, annotate_every=s.annotate_every,
+                                    name=f"{kind}-s{seed}")
+    else:
+        base = SyntheticConfig(seed=seed, n_frames=s.n_frames, annotate_every=s.annotate_every,
+                               lookahead_s=s.lookahead_s, name=f"{kind}-s{seed}")
     return terrain_config(kind, base)
 
 

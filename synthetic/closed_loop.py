@@ -151,7 +151,7 @@ class PointSampler:
             return sample_field(fld, xy)
         f, w1, h1 = self.f, self.w - 1, self.h - 1
         out = np.empty(len(xy))
-        for n, (x, y) in enumerate(np.asarray(xy, dtype=np.float64).tolist()):
+        for n, (x, y) in enumerate(xy.tolist()):
             x = min(max(x, 0.0), float(w1))
             y = min(max(y, 0.0), float(h1))
             x0, y0 = int(x), int(y)
@@ -337,6 +337,7 @@ class ClosedLoop:
         self.routes = [np.asarray(route_world, dtype=np.float64)]
         self._n_view = 0
         self._window = max(1, int(round(config.stuck_s / world.dt)))
+        self._driven = [0.0]  # cumulative driven length (px) after each tick
 
     def _replan_now(self) -> bool:
         """Plan again on the current view; True when a new route was set."""
@@ -358,7 +359,7 @@ class ClosedLoop:
     def _ended(self) -> tuple[str, str] | None:
         """The stopping rule met after the last tick, as (status, reason), or None."""
         cfg, k = self.cfg, self.world.px_per_m
-        d = float(np.hypot(*(self.target - self.state.xy)))
+        d = math.hypot(*(self.target - self.state.xy).tolist())
         if d <= cfg.goal_radius_m * k:
             return "reached", f"within {d / k:.2f} m of the target after {self.t - self.t0:.1f} s"
         if self.t - self.t0 >= self.timeout_s - 1e-9:
@@ -366,8 +367,7 @@ class ClosedLoop:
         if self.ctl.idle and not (self.cfg.mode == "replan" and self._replan_now()):
             return "ended", f"the route ended {d / k:.1f} m from the target"
         if len(self.track) > self._window:
-            seg = np.asarray(self.track[-self._window - 1:])
-            moved = float(np.hypot(*np.diff(seg, axis=0).T).sum()) / k
+            moved = (self._driven[-1] - self._driven[-self._window - 1]) / k
             if moved < cfg.stuck_m:
                 return "stuck", (f"moved {moved:.2f} m in {cfg.stuck_s:g} s, {d / k:.1f} m from the target"
                                  + (f" (the safety layer blocked a step: {self.ctl.override})"
@@ -381,10 +381,12 @@ class ClosedLoop:
             if (self.replan is not None and self.cfg.mode == "replan"
                     and self.t - self.t_plan >= self.cfg.replan_every_s - 1e-9):
                 self._replan_now()
+            prev = self.state.xy
             self.state = self.ctl.step(self.state, self.t, dt)
             self.t += dt
             self.times.append(self.t)
             self.track.append(self.state.xy.copy())
+            self._driven.append(self._driven[-1] + math.hypot(*(self.state.xy - prev).tolist()))
             self.overrides.append(self.ctl.override or "")
             end = self._ended()
             if end is not None:

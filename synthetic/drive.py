@@ -270,10 +270,10 @@ class Controller:
                 if self._wait_s > 3.0:  # it does not move off: go round it like a rock
                     return self._round(st, centres[i], goal, w_max)
                 if abs(across[i]) < stop:
-                    v *= float(np.clip((along[i] - stop) / (cfg.avoid_radius_m * k - stop), 0.0, 1.0))
+                    v *= min(max(float((along[i] - stop) / (cfg.avoid_radius_m * k - stop)), 0.0), 1.0)
                     self._agent_block = int(i)
                 omega -= math.copysign(0.6 * w_max * (1.0 - d[i] / (cfg.avoid_radius_m * k)), across[i])
-        return v, float(np.clip(omega, -w_max, w_max))
+        return v, min(max(float(omega), -w_max), w_max)
 
     def step(self, st: RobotState, t: float, dt: float) -> RobotState:
         """Advance ``st`` by ``dt`` seconds at time ``t`` (module docstring)."""
@@ -283,12 +283,12 @@ class Controller:
         blend = min(1.0, dt / cfg.lag_s)
         v_des = st.v + (v_cmd - st.v) * blend
         a = cfg.max_accel_mps2 * k * dt
-        v = float(np.clip(v_des, max(st.v - a, 0.0), min(st.v + a, cfg.max_speed_mps * k)))
+        v = min(max(float(v_des), max(st.v - a, 0.0)), min(st.v + a, cfg.max_speed_mps * k))
         w_max = math.radians(cfg.max_turn_rate_dps)
-        omega = float(np.clip(st.omega + (w_cmd - st.omega) * blend, -w_max, w_max))
+        omega = min(max(float(st.omega + (w_cmd - st.omega) * blend), -w_max), w_max)
         heading = st.heading + omega * dt + self.rng.normal(0.0, math.radians(cfg.heading_noise_dps)
                                                             * math.sqrt(dt))
-        v_real = float(np.clip(v * (1.0 + self.rng.normal(0.0, cfg.slip)), 0.0, cfg.max_speed_mps * k))
+        v_real = min(max(float(v * (1.0 + self.rng.normal(0.0, cfg.slip))), 0.0), cfg.max_speed_mps * k)
         self.override = None
         if v_real <= 0:
             return RobotState(st.xy.copy(), heading, v, omega)

@@ -9,7 +9,7 @@ benchmark (``udav bench closedloop``) beyond one terrain:
 * ``forest``: trees three times as dense, canopy shadow, a narrow winding path, few rocks;
 * ``riverbed``: a dry bed with many rocks on and beside a wide track, a stream almost
   always, ponds, no benches, few trees;
-* ``farm``: straight farm tracks with fences (three times the barriers), no ponds, animals
+* ``farm``: straight farm tracks with fences (four times the barriers), no ponds, animals
   crossing, few trees;
 * ``park``: benches and ponds (three and two times), people crossing, a wide gentle path.
 """
@@ -32,7 +32,7 @@ TERRAINS: dict[str, dict[str, Any]] = {
     "riverbed": {"rock_factor": 3.0, "tree_factor": 0.3, "bench_factor": 0.0, "pond_factor": 1.5,
                  "stream_chance": 0.95, "trail_width_m": 2.8, "trail_meander_m": 4.0,
                  "trail_obstacles_per_100m": 26.0, "crossers": 1},
-    "farm": {"barrier_factor": 3.0, "tree_factor": 0.3, "rock_factor": 0.5, "pond_factor": 0.0,
+    "farm": {"barrier_factor": 4.0, "tree_factor": 0.3, "rock_factor": 0.5, "pond_factor": 0.0,
              "bench_factor": 0.0, "stream_chance": 0.2, "trail_meander_m": 2.0,
              "trail_wavelength_m": (40.0, 70.0), "trail_obstacles_per_100m": 8.0, "crossers": 3},
     "park": {"bench_factor": 3.0, "pond_factor": 2.0, "tree_factor": 1.3, "rock_factor": 0.3,

@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--modes", default="open,replan", help="comma-separated: open, replan (default both)")
     c.add_argument("--frames", type=int_range(24, 400), default=32,
                    help="frames per world (default 32: three planning frames, 15 queries)")
+    c.add_argument("--tiny", action="store_true", help="480x270 worlds at twice the gsd (a quick smoke run)")
     c.set_defaults(func=run_closedloop, outputs=lambda a: [Output(a.out, "dir", "benchmark folder")])
 
 
@@ -39,7 +40,8 @@ def run_closedloop(args: argparse.Namespace) -> int:
     modes = tuple(m.strip() for m in args.modes.split(",") if m.strip())
     if not modes or any(m not in MODES for m in modes):
         raise ConfigError(f"{args.modes!r} must be a comma-separated list of {', '.join(MODES)}.", key="--modes")
-    s = BenchSettings(worlds=args.worlds, seed=args.seed, workers=args.workers, modes=modes, n_frames=args.frames)
+    s = BenchSettings(worlds=args.worlds, seed=args.seed, workers=args.workers, modes=modes, n_frames=args.frames,
+                      tiny=args.tiny)
     table, summaries = run_bench(args.out, s)
     print(table.to_markdown())
     print(f"wrote {args.out / 'closedloop.md'} (and .csv, .tex, .json), {args.out / 'manifest.json'}")

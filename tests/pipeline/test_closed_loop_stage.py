@@ -103,3 +103,54 @@ def test_two_workers_give_the_records_of_one(tiny_run: Path, tmp_path: Path) -> 
     a = (tiny_run / "closed_loop" / "S1.jsonl").read_text()
     b = (run / "closed_loop" / "S1.jsonl").read_text()
     assert a == b
+
+
+def test_auto_methods_are_the_headline_rows_and_only_planners_with_a_view_replan() -> None:
+    from pipeline.closed_loop import ClosedLoopStage, loop_methods, replannable
+
+    present = {"human", "astar", "astar_medoid_k5", "astar_udav_tau0.52", "astar_udav_tau0.10", "qwen_det",
+               "qwen_medoid_k5", "qwen_udav_tau0.60"}
+    headline = ["human", "astar", "qwen_det", "qwen_medoid_k5", "astar_medoid_k5", "astar_udav_tau0.52",
+                "qwen_udav_tau0.60"]
+    assert loop_methods(ClosedLoopStage(), present, headline) == headline  # VLM rows too, when planned
+    assert [m for m in headline if replannable(m)] == ["human", "astar", "astar_medoid_k5", "astar_udav_tau0.52"]
+    with pytest.raises(ConfigError, match="closed_loop.methods"):
+        loop_methods(ClosedLoopStage(methods=["qwen_det", "nope"]), present, headline)
+
+
+def test_each_record_carries_its_provenance(tiny_run: Path) -> None:
+    recs = _records(tiny_run)
+    preds = {}
+    for f in (tiny_run / "plan_astar").glob("*.jsonl"):
+        for ln in f.read_text().splitlines():
+            r = json.loads(ln)
+            preds[(r["query_id"], r["method"])] = r["producer"]["hash"]
+    for r in recs:
+        p = r["provenance"]
+        assert p["world"] == "S1" and p["robot"]["body_radius_m"] > 0
+        assert (p["perception"] is None) == (r["mode"] == "open")
+        if r["method"] == "astar":
+            assert p["prediction_producer"] == preds[(r["query_id"], "astar")]
+
+
+def test_view_probabilities_are_valid_from_float16_storage_and_see_the_agents() -> None:
+    """The world's probabilities are kept as float16, which rounds a little past 1: the view's
+    are clipped and renormalised; an agent standing where the world has background is its class."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from pipeline.closed_loop import ViewPerception
+
+    world_mask = np.zeros((20, 30), np.uint8)
+    probs = np.zeros((9, 20, 30), np.float16)
+    probs[0] = np.float16(1.0004)  # what float16 makes of 0.9999 + rounding
+    mask = world_mask[2:12, 5:25].copy()
+    mask[3:5, 4:6] = 4  # a person
+    view = SimpleNamespace(mask=mask, x0=5, y0=2)
+    p = ViewPerception(SimpleNamespace(mask=world_mask), 9, probs)(view)
+    assert p.shape == (9, 10, 20) and (p >= 0).all() and (p <= 1).all()
+    assert np.allclose(p.sum(axis=0), 1.0)
+    assert (p[4, 3:5, 4:6] == 1).all() and (p[0, 3:5, 4:6] == 0).all()
+    truth = ViewPerception(SimpleNamespace(mask=world_mask), 9, None)(view)
+    assert (truth.argmax(axis=0) == mask).all()

@@ -168,3 +168,20 @@ def test_bad_loop_settings_name_the_key() -> None:
         LoopConfig(mode="closed")
     with pytest.raises(ConfigError, match="goal_radius_m"):
         LoopConfig(goal_radius_m=0)
+
+
+def test_the_point_sampler_gives_the_distance_field_s_bilinear_values() -> None:
+    """The executor's fast sampler against scipy's ``map_coordinates`` (order 1, nearest),
+    inside, on and beyond the edges."""
+    from synthetic.closed_loop import PointSampler
+    from synthetic.guides import sample_field
+
+    rng = np.random.default_rng(3)
+    field = rng.random((37, 53)).astype(np.float32)
+    xy = np.column_stack([rng.uniform(-4, 57, 500), rng.uniform(-4, 41, 500)])
+    xy[:4] = [[0, 0], [52, 36], [52.0, 0.0], [0.0, 36.0]]
+    ps = PointSampler(field)
+    ours = np.concatenate([ps(field, xy[i:i + 2]) for i in range(0, 500, 2)])
+    assert np.allclose(ours, sample_field(field, xy), atol=1e-6, rtol=0)
+    other = field.copy()
+    assert np.array_equal(ps(other, xy[:3]), sample_field(other, xy[:3]))  # another field: scipy's own
