@@ -52,6 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help=f"frame height in px, {_span('height')} (default 540)")
     parser.add_argument("--tiny", action="store_true",
                         help="the tests' tiny flight: 24 frames of 480x270 at 0.08 m/px")
+    parser.add_argument("--terrain", default=None, metavar="KIND",
+                        help="terrain preset: meadow (default), rocky, forest, riverbed, farm, park "
+                        "(synthetic/terrains.py), applied before --frames/--width/--height")
     parser.add_argument("--config", type=Path, default=None,
                         help="YAML/JSON with SyntheticConfig keys (command-line options win)")
     parser.set_defaults(func=run, outputs=lambda a: [Output(a.out, "dir", "flight folder")])
@@ -66,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
             cfg = dataclasses.replace(cfg, seed=args.seed)
     else:
         cfg = SyntheticConfig.tiny(args.seed) if args.tiny else SyntheticConfig(seed=args.seed)
+    if args.terrain is not None:
+        from synthetic.terrains import terrain_config
+
+        cfg = terrain_config(args.terrain, cfg)
     overrides = {k: v for k, v in (("n_frames", args.frames), ("width", args.width),
                                    ("height", args.height)) if v is not None}
     if "width" in overrides and not args.tiny and args.config is None:

@@ -254,3 +254,15 @@ def test_sample_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     fd = read_flight(out)
     assert len(fd.sequence) == 10 and fd.sequence.frames[0].load_rgb().shape == (180, 320, 3)
     assert (out / "ground_truth" / "homographies.json").is_file()
+
+
+def test_sample_command_terrain(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    out = tmp_path / "f"
+    assert main(["sample", "--out", str(out), "--tiny", "--terrain", "farm", "--frames", "10"]) == 0
+    scene = json.loads((out / "ground_truth" / "scene.json").read_text())
+    assert scene["config"]["terrain"] == "farm" and scene["config"]["barrier_factor"] == 4.0
+    assert scene["config"]["n_frames"] == 10  # the options still win
+    assert main(["sample", "--out", str(tmp_path / "g"), "--tiny", "--terrain", "jungle"]) == 1
+    assert "forest" in capsys.readouterr().err  # the kinds are named
