@@ -77,7 +77,7 @@ def plot_paths(out: str | Path, *, image: ArrayLike | None = None,
                executed: ArrayLike | None = None, start: ArrayLike | None = None,
                target: ArrayLike | None = None, samples: ArrayLike | None = None,
                ellipses: bool = True, title: str = "", image_size: tuple[int, int] | None = None,
-               dpi: int = 120) -> Path:
+               dpi: int = 120, ends: bool = False) -> Path:
     """Draw paths over the UAV frame.
 
     Args:
@@ -88,6 +88,7 @@ def plot_paths(out: str | Path, *, image: ArrayLike | None = None,
         start, target: (2,) pixels; default the reference's endpoints.
         samples: (K, N, 2) stochastic samples of one method, drawn thin, with per-waypoint
             chi-square-95% ellipses when ``ellipses``.
+        ends: mark where each method's path ends (a driven track: where the UGV stopped).
     """
     fig, ax = plt.subplots(figsize=(8, 5))
     if image is not None:
@@ -123,6 +124,8 @@ def plot_paths(out: str | Path, *, image: ArrayLike | None = None,
     for i, (label, xy) in enumerate((methods or {}).items()):
         p = np.asarray(xy)
         ax.plot(p[:, 0], p[:, 1], "-o", ms=2.5, lw=1.6, color=colors(i % 10), label=label)
+        if ends:
+            ax.plot(*p[-1], marker="X", ms=8, color=colors(i % 10), mec="black", ls="none")
     if start is None and reference is not None:
         start = np.asarray(reference)[0]
     if target is None and reference is not None:

@@ -461,7 +461,7 @@ def closed_loop_section(d: ReportData) -> Section | None:
         tracks[f"{lab.get(r['method'], r['method'])} ({r['mode']}: {r['status']})"] = np.asarray(r["track_px"])
     p = plot_paths(d.fig_dir / "closed_loop_tracks.png", image=fd.sequence.frame(fid).load_rgb(),
                    methods={k: v for k, v in tracks.items() if len(v) >= 2}, start=q.start_xy, target=q.target_xy,
-                   title=f"{qid}: driven tracks")
+                   title=f"{qid}: driven tracks (X: where the UGV stopped)", ends=True)
     sec.images.append((f"{qid}: the track the UGV drove for each method and mode (status in the legend).", p))
     d.written["figures"].append(p.name)
     return sec
