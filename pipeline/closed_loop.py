@@ -14,19 +14,22 @@ LoopWorld.view`):
   (the flight's ``operator`` style, its clearance; :func:`synthetic.annotator.draw_clear_guide`);
 * ``astar``: grid A* (``planners.astar`` settings) on the view's cost map (``costs``);
 * ``astar_medoid_k<K>`` / ``astar_udav_tau<t>``: the classical stochastic sampler with the
-  medoid / UDAV at that tau (``planners.classical_udav`` settings) on the view's probabilities.
+  medoid / UDAV at that tau (``planners.classical_udav`` settings) on the view's probabilities;
+* a VLM family's ``_det`` / ``_medoid_k<K>`` / ``_udav_tau<t>``: the run's backend
+  (``planners.vlm``, each sweep model) asked again on the view's picture (the world's colours
+  with the agents, written to ``closed_loop/vlm/views/``; responses cached in
+  ``closed_loop/vlm/``). With a backend the queries run in the driver (no forked workers).
 
 The view's class probabilities (:class:`ViewPerception`): with ``segmentation.source:
 predicted``, the segment stage's own predictions of the flight's test frames, mapped to the
 ground through their true homographies and averaged where they overlap (no new inference;
 ground none of them saw is unknown, uniform over the classes, which a planner avoids), with
 the people and animals, who move, entered where they are at that moment as their class;
-otherwise the true classes (what the LabelMe labels give a real run). VLM methods are executed open loop only (replanning one would need
-the backend at every replan; the stage says so in its summary).
+otherwise the true classes (what the LabelMe labels give a real run).
 
-Outputs (``closed_loop/``): ``executions.jsonl``, one record per (query, method, mode):
+Outputs (``closed_loop/``): ``<flight>.jsonl``, one record per (query, method, mode):
 status, reason, metrics, events, the driven track in the query frame's pixels (one point
-per 0.5 s), whether UDAV reconsidered the query, and a producer hash. Records are appended
+per 0.5 s), whether UDAV reconsidered the query, a producer hash and the provenance. Records are appended
 per query (fsync), so a killed stage resumes from the last finished query; the file is
 rewritten in canonical order at the end.
 """
@@ -238,10 +241,38 @@ def udav_replanner(perceive: ViewPerception, query: PlanningQuery, method: str, 
     return replan
 
 
-def replannable(method: str) -> bool:
+def vlm_replanner(sampler: Any, ucfg: Any, query: PlanningQuery, method: str, views: Path) -> Replanner:
+    """A VLM family's method (deterministic, medoid or UDAV at its tau) asked again on the
+    view's picture, written to ``views/`` (the response cache keeps every answer)."""
+    from scenes.images import write_rgb
+    from scenes.io import safe_filename
+    from vlm.runner import UdavPlanner
+    from vlm.udav import VlmMode
+
+    m = Method.parse(method)
+    mode = {MethodKind.DET: VlmMode.DETERMINISTIC, MethodKind.MEDOID: VlmMode.MEDOID}.get(m.kind, VlmMode.UDAV)
+    cfg = dataclasses.replace(ucfg, taus=(m.tau,)) if m.tau is not None else ucfg
+
+    def replan(v: Any) -> tuple[NDArray[np.float64] | None, str]:
+        path = views / f"{safe_filename(query.query_id)}_{method}_{v.view_id}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_rgb(path, np.clip(np.rint(v.rgb), 0, 255).astype(np.uint8))
+        vq = dataclasses.replace(_view_query(v, query, method), image_path=path)
+        recs = {r.method: r for r in UdavPlanner(sampler, mode, cfg).plan_batch([vq])}
+        rec = recs.get(method)
+        if rec is None or rec.waypoints is None:
+            return None, f"{rec.status}: {rec.reason}" if rec is not None else f"no {method} record"
+        return np.asarray(rec.waypoints, dtype=np.float64), ""
+    return replan
+
+
+def replannable(method: str, vlm_families: frozenset[str] = frozenset()) -> bool:
+    """``method`` can plan on a view: human, the classical planners, and the VLM families whose
+    backend this run has (``vlm_families``)."""
     m = try_parse(method)
     return m is not None and (m.kind is MethodKind.HUMAN or (
-        m.family == "astar" and m.kind in (MethodKind.PLAN, MethodKind.MEDOID, MethodKind.UDAV)))
+        m.family == "astar" and m.kind in (MethodKind.PLAN, MethodKind.MEDOID, MethodKind.UDAV))
+        or (m.family in vlm_families and m.kind in (MethodKind.DET, MethodKind.MEDOID, MethodKind.UDAV)))
 
 
 # ----------------------------------------------------------------------------- records
@@ -286,6 +317,14 @@ class MethodInputs:
     ucfg_of: Callable[[str], Any]
     connectivity: int
     perceive: ViewPerception
+    vlm: dict[str, tuple[Any, Any]] = dataclasses.field(default_factory=dict)
+    """VLM family -> (sampler, its UdavConfig): the run's backend, for replanning."""
+    views: Path | None = None
+    """Where the VLM replanners write the views they are shown."""
+
+    @property
+    def vlm_families(self) -> frozenset[str]:
+        return frozenset(self.vlm)
 
 
 def replanner_for(method: str, world: Any, query: PlanningQuery, inputs: MethodInputs, seed: int) -> Replanner | None:
@@ -293,6 +332,9 @@ def replanner_for(method: str, world: Any, query: PlanningQuery, inputs: MethodI
     gsd = world.cfg.gsd_m
     if m.kind is MethodKind.HUMAN:
         return human_replanner(world, query, seed)
+    if m.family in inputs.vlm and inputs.views is not None:
+        sampler, ucfg = inputs.vlm[m.family]
+        return vlm_replanner(sampler, ucfg, query, method, inputs.views)
     if m.family != "astar":
         return None
     if m.kind is MethodKind.PLAN:
@@ -311,7 +353,7 @@ def execute_query(world: Any, query: PlanningQuery, frame_size: tuple[int, int],
     for mode in modes:
         cfg = st.loop(mode)
         for method in methods:
-            if mode == "replan" and not replannable(method):
+            if mode == "replan" and not replannable(method, inputs.vlm_families):
                 continue
             rec = inputs.predictions.get(method, {}).get(query.query_id)
             wp = None if rec is None or rec.waypoints is None else rec.waypoints
@@ -380,7 +422,8 @@ def run_flights(jobs: dict[str, FlightJob], st: ClosedLoopStage, *, workers: int
         by_id: dict[str, list[dict[str, Any]]] = {}
         for r in read_executions(job.path, repair=True):
             by_id.setdefault(r["query_id"], []).append(r)
-        want = [(m, mode) for mode in st.modes for m in job.methods if mode == "open" or replannable(m)]
+        want = [(m, mode) for mode in st.modes for m in job.methods
+                if mode == "open" or replannable(m, job.inputs.vlm_families)]
         done[name] = {}
         for i, q in enumerate(job.queries):
             recs = by_id.get(q.query_id)
@@ -398,6 +441,8 @@ def run_flights(jobs: dict[str, FlightJob], st: ClosedLoopStage, *, workers: int
         if progress is not None:
             progress.update(1)
 
+    if any(job.inputs.vlm for job in jobs.values()):
+        workers = 1  # a VLM backend (HTTP sessions, a model in memory) stays in the driver
     if workers <= 1 or len(pending) < 2:
         for name, i in pending:
             job = jobs[name]
@@ -424,6 +469,24 @@ def run_flights(jobs: dict[str, FlightJob], st: ClosedLoopStage, *, workers: int
         finally:
             _JOBS.clear()
     return {name: [r for i in range(len(job.queries)) for r in done[name][i]] for name, job in jobs.items()}
+
+
+def vlm_samplers(v: Any, out: Path) -> dict[str, tuple[Any, Any]]:
+    """VLM family -> (sampler, UdavConfig) of the run's backend (``planners.vlm``; every model
+    of a sweep), each with its own response cache in ``out/vlm/``; empty without a backend."""
+    if v.backend == "none":
+        return {}
+    from pipeline.planners.vlm import _plan_config
+    from vlm.plan import build_sampler, sweep_configs
+
+    vcfg = _plan_config(v)
+    runs = sweep_configs(vcfg, list(v.models)) if v.models else {None: vcfg}
+    out_map: dict[str, tuple[Any, Any]] = {}
+    for model, mcfg in runs.items():
+        (out / "vlm").mkdir(parents=True, exist_ok=True)
+        sampler = build_sampler(mcfg, out / "vlm" / f"{model or 'model'}.cache.jsonl")
+        out_map[sampler.name] = (sampler, mcfg.udav)
+    return out_map
 
 
 def stage_closed_loop(ctx: Any) -> dict[str, Any]:
@@ -453,6 +516,7 @@ def stage_closed_loop(ctx: Any) -> dict[str, Any]:
         return UdavConfig(k=cu.k, k_ref=cu.k_ref, taus=(m.tau,) if m.tau is not None else (0.0,),
                           seed=ctx.cfg.seeds.sampling, n=scfg.n_waypoints)
 
+    vlm = vlm_samplers(ctx.cfg.planners.vlm, ctx.out.dir) if "plan_vlm" in ctx.stage.soft_reads else {}
     segment = ctx.soft("segment") if "segment" in ctx.stage.soft_reads else None
     summary: dict[str, Any] = {"methods": methods, "modes": list(st.modes), "flights": {}}
     if st.max_queries is not None:
@@ -460,8 +524,8 @@ def stage_closed_loop(ctx: Any) -> dict[str, Any]:
     skipped = [n for n, fd in flights.items() if not has_ground_truth(fd.root)]
     if skipped:
         summary["skipped"] = f"no ground truth (not a synthetic flight): {', '.join(skipped)}"
-    if "replan" in st.modes and any(not replannable(m) for m in methods):
-        summary["open_only"] = [m for m in methods if not replannable(m)]
+    if "replan" in st.modes and any(not replannable(m, frozenset(vlm)) for m in methods):
+        summary["open_only"] = [m for m in methods if not replannable(m, frozenset(vlm))]
     todo = [q for q in queries if q.flight not in skipped]
     jobs: dict[str, FlightJob] = {}
     for name, fd in flights.items():
@@ -472,7 +536,8 @@ def stage_closed_loop(ctx: Any) -> dict[str, Any]:
         probs = (world_probabilities(segment, world, sorted({q.frame_id for q in qs}))
                  if segment is not None else None)
         perceive = ViewPerception(world, len(ccfg.classes), probs)
-        inputs = MethodInputs(preds, ccfg, scfg, ucfg_of, ctx.cfg.planners.astar.connectivity, perceive)
+        inputs = MethodInputs(preds, ccfg, scfg, ucfg_of, ctx.cfg.planners.astar.connectivity, perceive,
+                              vlm, ctx.out.dir / "vlm" / "views")
         frame = fd.sequence.frames[0]
         size = (frame.width, frame.height) if frame.width else (world.cfg.width, world.cfg.height)
         jobs[name] = FlightJob(ctx.out.flight_file(name), world, qs, methods, inputs, size)

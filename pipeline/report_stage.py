@@ -448,7 +448,7 @@ def closed_loop_section(d: ReportData) -> Section | None:
         "the same pure-pursuit controller, dynamics, slip and safety layer that drove the flight, from the "
         "UGV's true pose at the planning frame, with the people and animals moving as they did. `open` drives "
         "the path planned once; `replan` plans again with the same method on the current view every "
-        f"{ctx.cfg.closed_loop.replan_every_s:g} s (VLM rows: open only). The paper could not run this: its "
+        f"{ctx.cfg.closed_loop.replan_every_s:g} s. The paper could not run this: its "
         "reconsidered paths were never executed."], [_emit(d, tbl, "closedloop")])
     spread = df.groupby("query_id")["success"].agg(lambda s: min(s.mean(), 1 - s.mean()))
     qid = str(spread.sort_values(ascending=False, kind="stable").index[0])

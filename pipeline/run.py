@@ -310,7 +310,8 @@ def build_stages(cfg: RunConfig) -> list[Stage]:
 
         stages.append(Stage("closed_loop", stage_closed_loop,
                             config=("closed_loop", "costs", "planners.astar", "planners.classical_udav",
-                                    "seeds.sampling", "segmentation.enabled", "segmentation.source"),
+                                    "planners.vlm", "seeds.sampling", "segmentation.enabled",
+                                    "segmentation.source"),
                             reads=("data", "split", *hard),
                             soft_reads=(*soft, *(("segment",) if predicted else ())),
                             description="every method's path driven by the sample world's UGV"))

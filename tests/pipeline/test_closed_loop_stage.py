@@ -154,3 +154,35 @@ def test_view_probabilities_are_valid_from_float16_storage_and_see_the_agents() 
     assert (p[4, 3:5, 4:6] == 1).all() and (p[0, 3:5, 4:6] == 0).all()
     truth = ViewPerception(SimpleNamespace(mask=world_mask), 9, None)(view)
     assert (truth.argmax(axis=0) == mask).all()
+
+
+def test_vlm_rows_are_driven_and_replanned_through_the_backend(tiny_run: Path, tmp_path: Path) -> None:
+    """With a VLM backend (here a scripted OpenAI-compatible server that answers the straight
+    line of each prompt), the VLM's records are driven open loop, and in replanning the same
+    model is asked again on the current view's picture."""
+    import shutil
+
+    from tests.vlm._server import ScriptedServer
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    with ScriptedServer(lifetime_s=600) as srv:
+        cfg = yaml.safe_load(demo_config_path("demo-tiny").read_text())
+        cfg["planners"]["vlm"] = {"backend": "openai", "modes": ["deterministic"],
+                                  "config": {"openai": {"model": "qwen-test", "base_urls": [srv.url],
+                                                        "backoff_s": 0.01},
+                                             "sampler": {"max_pixels": 200_000}}}
+        cfg["closed_loop"] = {"workers": 2, "max_queries": 2, "methods": ["human", "qwen_det"]}
+        path = tmp_path / "vlm.yaml"
+        path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        assert main(["run", str(path), "--out", str(run)]) == 0
+        assert srv.violations == []
+        n_requests = len(srv.requests)
+    recs = [r for r in _records(run) if r["method"] == "qwen_det"]
+    assert sorted(r["mode"] for r in recs) == ["open", "open", "replan", "replan"]
+    replanned = [r for r in recs if r["mode"] == "replan"]
+    assert sum(r["metrics"]["replans"] for r in replanned) >= 1
+    views = sorted((run / "closed_loop" / "vlm" / "views").glob("*.png"))
+    assert len(views) == sum(r["metrics"]["replans"] + sum(e["kind"] == "replan_failed" for e in r["events"])
+                             for r in replanned)
+    assert n_requests >= 2 + len(views)  # the plan stage's two queries, then one request per view
