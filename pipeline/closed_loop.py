@@ -233,12 +233,16 @@ def udav_replanner(perceive: ViewPerception, query: PlanningQuery, method: str, 
         probs = perceive(v)
         sampler = StochasticAStarSampler(lambda _q: probs, ccfg, scfg, gsd_m=gsd_m,
                                          digest=lambda _q: vq.frame_id, name=Method.parse(method).family)
-        recs = {r.method: r for r in UdavPlanner(sampler, mode, ucfg).plan_batch([vq])}
-        rec = recs.get(method)
-        if rec is None or rec.waypoints is None:
-            return None, f"{rec.status}: {rec.reason}" if rec is not None else f"no {method} record"
-        return np.asarray(rec.waypoints, dtype=np.float64), ""
+        return _route_of(UdavPlanner(sampler, mode, ucfg), vq, method)
     return replan
+
+
+def _route_of(planner: Any, vq: PlanningQuery, method: str) -> tuple[NDArray[np.float64] | None, str]:
+    """``method``'s route of a planner's records for the view query, or None and why."""
+    rec = {r.method: r for r in planner.plan_batch([vq])}.get(method)
+    if rec is None or rec.waypoints is None:
+        return None, f"{rec.status}: {rec.reason}" if rec is not None else f"no {method} record"
+    return np.asarray(rec.waypoints, dtype=np.float64), ""
 
 
 def vlm_replanner(sampler: Any, ucfg: Any, query: PlanningQuery, method: str, views: Path) -> Replanner:
@@ -258,11 +262,7 @@ def vlm_replanner(sampler: Any, ucfg: Any, query: PlanningQuery, method: str, vi
         path.parent.mkdir(parents=True, exist_ok=True)
         write_rgb(path, np.clip(np.rint(v.rgb), 0, 255).astype(np.uint8))
         vq = dataclasses.replace(_view_query(v, query, method), image_path=path)
-        recs = {r.method: r for r in UdavPlanner(sampler, mode, cfg).plan_batch([vq])}
-        rec = recs.get(method)
-        if rec is None or rec.waypoints is None:
-            return None, f"{rec.status}: {rec.reason}" if rec is not None else f"no {method} record"
-        return np.asarray(rec.waypoints, dtype=np.float64), ""
+        return _route_of(UdavPlanner(sampler, mode, cfg), vq, method)
     return replan
 
 
