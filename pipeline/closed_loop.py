@@ -361,14 +361,20 @@ def execute_query(world: Any, query: PlanningQuery, frame_size: tuple[int, int],
             replan = replanner_for(method, world, query, inputs, st.seed) if mode == "replan" else None
             ex = execute_path(world, query.frame_id, frame_size, wp, query.target_xy, cfg, key=query.query_id,
                               replan=replan, no_path_reason=why)
-            producer = stable_hash("closed-loop", VERSION, dataclasses.asdict(cfg),
-                                   None if rec is None else rec.producer.get("hash"), method)
+            producer = producer_of(world, cfg, method, rec)
             recon = None if rec is None else rec.extra.get("reconsidered")
             prov = {"prediction_producer": None if rec is None else rec.producer.get("hash"),
                     "world": world.name, "robot": dataclasses.asdict(world.robot),
                     "perception": inputs.perceive.source if mode == "replan" else None}
             out.append(execution_record(ex, world, query, method, mode, producer, recon, prov))
     return out
+
+
+def producer_of(world: Any, cfg: Any, method: str, rec: Any) -> str:
+    """What an execution depends on: the stage's code version, the loop settings, the world
+    (its scene.json) and robot, the method and its prediction's producer hash."""
+    return stable_hash("closed-loop", VERSION, dataclasses.asdict(cfg), dataclasses.asdict(world.robot),
+                       world.signature, None if rec is None else rec.producer.get("hash"), method)
 
 
 def loop_methods(st: ClosedLoopStage, present: set[str], headline: list[str]) -> list[str]:
@@ -422,12 +428,14 @@ def run_flights(jobs: dict[str, FlightJob], st: ClosedLoopStage, *, workers: int
         by_id: dict[str, list[dict[str, Any]]] = {}
         for r in read_executions(job.path, repair=True):
             by_id.setdefault(r["query_id"], []).append(r)
-        want = [(m, mode) for mode in st.modes for m in job.methods
-                if mode == "open" or replannable(m, job.inputs.vlm_families)]
+        pairs = [(m, mode) for mode in st.modes for m in job.methods
+                 if mode == "open" or replannable(m, job.inputs.vlm_families)]
         done[name] = {}
         for i, q in enumerate(job.queries):
             recs = by_id.get(q.query_id)
-            if recs is not None and [(r["method"], r["mode"]) for r in recs] == want:
+            want = [(m, mode, producer_of(job.world, st.loop(mode), m, job.inputs.predictions.get(m, {}).get(q.query_id)))
+                    for m, mode in pairs]
+            if recs is not None and [(r["method"], r["mode"], r["producer"]["hash"]) for r in recs] == want:
                 done[name][i] = recs
                 if progress is not None:
                     progress.update(1)

@@ -124,6 +124,15 @@ def _plans(fd: Any, truth_root: Path, s: BenchSettings, ccfg: Any, n: int) -> tu
     return preds, scfg, ucfg
 
 
+def _same_world(root: Path, cfg: Any) -> bool:
+    """``root`` holds the world ``cfg`` makes (its scene.json records the same config)."""
+    from scenes.io import read_json, to_jsonable
+    from synthetic import GT_DIR
+
+    path = root / GT_DIR / "scene.json"
+    return path.is_file() and read_json(path, "synthetic scene").get("config") == to_jsonable(dataclasses.asdict(cfg))
+
+
 def run_world(i: int, s: BenchSettings, out: str) -> dict[str, Any]:
     """Generate world ``i`` (unless written), plan and execute its queries; returns its summary."""
     from costmaps.config import CostConfig
@@ -143,8 +152,8 @@ def run_world(i: int, s: BenchSettings, out: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg = world_config(i, s)
     root = Path(out) / "worlds" / cfg.flight_name
-    if not (root / GT_DIR / "scene.json").is_file():
-        generate_flight(root, cfg)
+    if not _same_world(root, cfg):
+        generate_flight(root, cfg)  # new, or made with other settings: (re)generated
     fd = read_flight(root)
     ccfg = CostConfig()
     n = len(ccfg.classes)

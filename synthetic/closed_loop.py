@@ -185,8 +185,12 @@ class LoopWorld:
     """
 
     def __init__(self, flight_root: str | Path, robot: RobotConfig | None = None) -> None:
+        from scenes.io import file_hash
+
         self.root = Path(flight_root)
         self.cfg = synthetic_config_of(self.root)
+        self.signature = file_hash(self.root / GT_DIR / "scene.json")
+        """The hash of the flight's scene.json (its config and what the generator drew)."""
         self.robot = robot or self.cfg.robot
         sim = FlightSimulator(None, self.cfg)
         path = self.root / GT_DIR / "world_mask.png"

@@ -33,5 +33,10 @@ def test_bench_closedloop_writes_the_table_over_the_worlds_and_resumes(tmp_path:
     assert main(argv) == 0  # reused: same worlds, same executions
     assert {p: p.stat().st_mtime_ns for p in (out / "worlds").rglob("scene.json")} == stamp
     assert (out / "executions" / "meadow-s0.jsonl").read_text() == before
+    argv[argv.index("--frames") + 1] = "26"  # other settings: the worlds and their executions are redone
+    assert main(argv) == 0
+    assert all(p.stat().st_mtime_ns != t for p, t in stamp.items())
+    scene = json.loads((out / "worlds" / "meadow-s0" / "ground_truth" / "scene.json").read_text())
+    assert scene["config"]["n_frames"] == 26
     with pytest.raises(SystemExit):
         main(["bench", "closedloop", "--worlds", "0", "--out", str(out)])
