@@ -36,23 +36,11 @@ N_REPLAN = 20
 
 
 def _setup(root: Path):  # noqa: ANN202
-    from costmaps.config import CostConfig
-    from pipeline.closed_loop import MethodInputs, ViewPerception
-    from pipeline.closed_loop_bench import BenchSettings, _plans, soft_probs
-    from scenes.flight import read_flight
-    from synthetic import GT_DIR
-    from synthetic.closed_loop import LoopWorld
+    """The bench's four methods planned on the world at ``root`` (:func:`world_job`)."""
+    from pipeline.closed_loop_bench import BenchSettings, world_job
 
-    s = BenchSettings(n_frames=72, annotate_every=2, lookahead_s=14.0)
-    fd = read_flight(root)
-    ccfg = CostConfig()
-    n = len(ccfg.classes)
-    preds, scfg, ucfg = _plans(fd, root / GT_DIR, s, ccfg, n)
-    world = LoopWorld(root)
-    perceive = ViewPerception(world, n, soft_probs(world.mask, n, s.edge_sigma_m / world.cfg.gsd_m))
-    methods = ["human", "astar", f"astar_medoid_k{s.k}", f"astar_udav_tau{ucfg.taus[0]:.2f}"]
-    queries = fd.queries({f: "test" for f in fd.pathguides})
-    return world, MethodInputs(preds, ccfg, scfg, lambda _m: ucfg, 8, perceive), methods, queries
+    job = world_job(root, BenchSettings(n_frames=72, annotate_every=2, lookahead_s=14.0), root / "unused.jsonl")
+    return job.world, job.inputs, job.methods, job.queries
 
 
 def _execute(root: str, lo: int, hi: int, mode: str) -> tuple[float, float, list[str]]:

@@ -103,12 +103,12 @@ class ClosedLoopStage:
             raise ConfigError(err.message, key=f"closed_loop.{err.key}", fix=err.fix) from None
 
     def loop(self, mode: str) -> Any:
+        """The :class:`synthetic.closed_loop.LoopConfig` of ``mode``: this section's fields of that name."""
         from synthetic.closed_loop import LoopConfig
 
-        return LoopConfig(mode=mode, replan_every_s=self.replan_every_s, goal_radius_m=self.goal_radius_m,
-                          timeout_factor=self.timeout_factor, timeout_min_s=self.timeout_min_s,
-                          stuck_s=self.stuck_s, view_margin_m=self.view_margin_m, safety=self.safety,
-                          seed=self.seed)
+        mine = {f.name for f in dataclasses.fields(self)}
+        return LoopConfig(mode=mode, **{f.name: getattr(self, f.name) for f in dataclasses.fields(LoopConfig)
+                                        if f.name in mine and f.name != "mode"})
 
 
 # ----------------------------------------------------------------------------- perception

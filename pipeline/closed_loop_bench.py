@@ -133,27 +133,15 @@ def _same_world(root: Path, cfg: Any) -> bool:
     return path.is_file() and read_json(path, "synthetic scene").get("config") == to_jsonable(dataclasses.asdict(cfg))
 
 
-def run_world(i: int, s: BenchSettings, out: str) -> dict[str, Any]:
-    """Generate world ``i`` (unless written), plan and execute its queries; returns its summary."""
+def world_job(root: Path, s: BenchSettings, path: Path) -> Any:
+    """The four methods planned on the world at ``root`` and what executing them needs: a
+    :class:`pipeline.closed_loop.FlightJob` writing to ``path``."""
     from costmaps.config import CostConfig
-    from pipeline.closed_loop import (
-        ClosedLoopStage,
-        FlightJob,
-        MethodInputs,
-        ViewPerception,
-        run_flights,
-    )
+    from pipeline.closed_loop import FlightJob, MethodInputs, ViewPerception
     from scenes.flight import read_flight
-    from scenes.io import write_jsonl
-    from synthetic import GT_DIR, generate_flight
+    from synthetic import GT_DIR
     from synthetic.closed_loop import LoopWorld
-    from synthetic.generate import FlightSimulator  # noqa: F401  (imported before forking work)
 
-    t0 = time.perf_counter()
-    cfg = world_config(i, s)
-    root = Path(out) / "worlds" / cfg.flight_name
-    if not _same_world(root, cfg):
-        generate_flight(root, cfg)  # new, or made with other settings: (re)generated
     fd = read_flight(root)
     ccfg = CostConfig()
     n = len(ccfg.classes)
@@ -162,15 +150,30 @@ def run_world(i: int, s: BenchSettings, out: str) -> dict[str, Any]:
     perceive = ViewPerception(world, n, soft_probs(world.mask, n, s.edge_sigma_m / world.cfg.gsd_m))
     methods = ["human", "astar", f"astar_medoid_k{s.k}", f"astar_udav_tau{ucfg.taus[0]:.2f}"]
     inputs = MethodInputs(preds, ccfg, scfg, lambda _m: ucfg, 8, perceive)
-    st = ClosedLoopStage(modes=s.modes, seed=s.seed, workers=1)
-    path = Path(out) / "executions" / f"{cfg.flight_name}.jsonl"
     queries = fd.queries({f: "test" for f in fd.pathguides})
-    job = FlightJob(path, world, queries, methods, inputs, (cfg.width, cfg.height))
+    return FlightJob(path, world, queries, methods, inputs, (world.cfg.width, world.cfg.height))
+
+
+def run_world(i: int, s: BenchSettings, out: str) -> dict[str, Any]:
+    """Generate world ``i`` (unless written), plan and execute its queries; returns its summary."""
+    from pipeline.closed_loop import ClosedLoopStage, run_flights
+    from scenes.io import write_jsonl
+    from scenes.methods import Method
+    from synthetic import generate_flight
+
+    t0 = time.perf_counter()
+    cfg = world_config(i, s)
+    root = Path(out) / "worlds" / cfg.flight_name
+    if not _same_world(root, cfg):
+        generate_flight(root, cfg)  # new, or made with other settings: (re)generated
+    st = ClosedLoopStage(modes=s.modes, seed=s.seed, workers=1)
+    job = world_job(root, s, Path(out) / "executions" / f"{cfg.flight_name}.jsonl")
     recs = run_flights({cfg.flight_name: job}, st)[cfg.flight_name]
     for r in recs:
         r["terrain"] = cfg.terrain
-    write_jsonl(path, recs)
-    return {"world": cfg.flight_name, "terrain": cfg.terrain, "queries": len(queries), "tau": ucfg.taus[0],
+    write_jsonl(job.path, recs)
+    return {"world": cfg.flight_name, "terrain": cfg.terrain, "queries": len(job.queries),
+            "tau": Method.parse(job.methods[-1]).tau,
             "executions": len(recs), "seconds": round(time.perf_counter() - t0, 1)}
 
 
