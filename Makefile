@@ -1,6 +1,7 @@
 # The README's two commands: `make demo` and `make test`.
 # GPU users can override the torch pins, e.g. `make demo TORCH_PIN="torch==2.5.1 torchvision==0.20.1"`.
 # `make test` runs pytest on two xdist workers (PYTEST_ARGS); `make test PYTEST_ARGS=` runs it serially.
+# The dev install includes the [ray] extra, so the executor tests run (tests/pipeline/test_executor.py).
 PYTHON ?= python3
 VENV ?= .venv
 TORCH_PIN ?= torch==2.14.1 torchvision==0.29.1
@@ -25,7 +26,7 @@ $(VENV)/.installed: $(VENV)/.torch pyproject.toml
 	touch $@
 
 $(VENV)/.installed-dev: $(VENV)/.torch pyproject.toml
-	$(PIP) install -q -e ".[dev]"
+	$(PIP) install -q -e ".[dev,ray]"
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from pipeline.executor import ExecutorConfig
 from pipeline.planners.registry import check_run_config, planners_from_mapping, planners_type
 from scenes.config import from_dict, load_mapping
 from scenes.errors import ConfigError
@@ -141,6 +142,8 @@ class RunConfig:
     robot_radius_m: float | None = 0.3
     seeds: Seeds = field(default_factory=Seeds)
     report_queries: int = 3
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    """``executor``: where the per-flight stages run (:mod:`pipeline.executor`); never hashed."""
 
     def __post_init__(self) -> None:
         if not type(self.closed_loop).__name__ == "ClosedLoopStage":

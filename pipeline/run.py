@@ -43,25 +43,37 @@ from scenes.methods import Method
 
 
 # ----------------------------------------------------------------------------- data, split
+def _generate_one(item: tuple[Any, str], out_dir: Path, progress: bool) -> str:
+    """One synthetic flight into ``out_dir`` (a task: the driver puts it in the data folder)."""
+    from synthetic import generate_flight
+
+    scfg, _name = item
+    generate_flight(out_dir, scfg, progress=progress)
+    return str(scfg.name)
+
+
 def stage_data(ctx: StageContext) -> dict[str, Any]:
     from ingest.validate import validate_flight
     from scenes.config import from_dict
     from scenes.flight import read_flight
-    from synthetic import SyntheticConfig, generate_flight
+    from synthetic import SyntheticConfig
 
-    flights: dict[str, str] = {}
-    summary: dict[str, Any] = {}
+    made = []
     for fl in ctx.cfg.flights:
         assert fl.name is not None
         if fl.synthetic is not None:
             base = (SyntheticConfig.tiny(seed=fl.synthetic.seed) if fl.synthetic.tiny
                     else SyntheticConfig(seed=fl.synthetic.seed))
             opts = {**dataclasses.asdict(base), **fl.synthetic.options, "name": fl.name}
-            scfg = from_dict(SyntheticConfig, opts, prefix=f"flights.{fl.name}.synthetic.options.")
-            root = generate_flight(ctx.out.synthetic_dir(fl.name), scfg, progress=True)
-        else:
-            assert fl.path is not None
-            root = fl.path
+            made.append((from_dict(SyntheticConfig, opts, prefix=f"flights.{fl.name}.synthetic.options."), fl.name))
+    ctx.executor.map_folders(_generate_one, made, [ctx.out.synthetic_dir(n) for _, n in made],
+                             labels=[f"flight {n}" for _, n in made], desc="data")
+    flights: dict[str, str] = {}
+    summary: dict[str, Any] = {}
+    for fl in ctx.cfg.flights:
+        assert fl.name is not None
+        root = ctx.out.synthetic_dir(fl.name) if fl.synthetic is not None else fl.path
+        assert root is not None
         fd = read_flight(root)
         validate_flight(fd)  # real flights were checked with the cost table before the run
         if fd.name != fl.name:
@@ -108,21 +120,40 @@ def stage_split(ctx: StageContext) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- register, tracks
+def _register_one(item: tuple[Path, Any], out_dir: Path, progress: bool) -> dict[str, Any]:
+    from registration.stage import describe, register_folder
+
+    root, scfg = item
+    reg, _ = register_folder(root, out_dir, scfg, progress=progress)
+    return {"lines": describe(reg), **to_jsonable(reg.to_json()["summary"])}
+
+
 def stage_register(ctx: StageContext) -> dict[str, Any]:
     from registration.config import SequenceConfig
-    from registration.stage import describe, register_folder
     from scenes.config import from_dict
 
     scfg = from_dict(SequenceConfig, ctx.cfg.registration, prefix="registration.")
-    summary: dict[str, Any] = {}
-    for name, root in ctx.read("data").flight_dirs().items():
-        reg, _ = register_folder(root, ctx.out.flight_dir(name), scfg, progress=True)
-        summary[name] = {"lines": describe(reg), **to_jsonable(reg.to_json()["summary"])}
-    return summary
+    dirs = ctx.read("data").flight_dirs()
+    names = list(dirs)
+    done = ctx.executor.map_folders(_register_one, [(dirs[n], scfg) for n in names],
+                                    [ctx.out.flight_dir(n) for n in names],
+                                    labels=[f"flight {n}" for n in names], desc="register")
+    return dict(zip(names, done, strict=True))
+
+
+def _tracks_one(item: tuple[Any, ...], out_dir: Path, progress: bool) -> dict[str, Any]:
+    """One flight's executed tracks into ``out_dir/<flight>.jsonl`` (+ its status file)."""
+    from registration.stage import tracks_for
+
+    name, root, reg_dir, test_ids, ugv, localiser, track_cfg = item
+    results, _, status = tracks_for(root, reg_dir, root, out_dir / f"{name}.jsonl", index=1,
+                                    ugv=ugv, ugv_tracker=localiser, config=track_cfg)
+    statuses = Counter(str(t.status) for q, t in results if q.query_id in test_ids)
+    return {"status": dict(statuses), "entries": [e for e in status if e["query_id"] in test_ids],
+            "ugv_source": status[0]["ugv_source"] if status else ugv}
 
 
 def stage_tracks(ctx: StageContext) -> dict[str, Any]:
-    from registration.stage import tracks_for
     from registration.tracks import TrackConfig
     from registration.ugv_tracker import UgvTrackerConfig
     from scenes.config import from_dict
@@ -131,21 +162,23 @@ def stage_tracks(ctx: StageContext) -> dict[str, Any]:
     data, reg = ctx.read("data"), ctx.read("register")
     _, queries = test_queries(ctx)
     test_ids = {q.query_id for q in queries if q.index == 1}
-    all_refs = []
-    summary: dict[str, Any] = {}
     tcfg = ctx.cfg.tracks
     localiser = from_dict(UgvTrackerConfig, dict(tcfg.localiser), prefix="tracks.localiser.")
     track_cfg = TrackConfig(min_ok_share=tcfg.min_ok_share, max_gap_frames=tcfg.max_gap_frames)
+    dirs = data.flight_dirs()
+    names = list(dirs)
+    items = [(n, dirs[n], reg.flight_dir(n), test_ids, tcfg.ugv, localiser, track_cfg) for n in names]
+    done = ctx.executor.map_folders(_tracks_one, items, [ctx.out.dir] * len(names),
+                                    labels=[f"flight {n}" for n in names], desc="tracks",
+                                    keep=[(lambda rel, _n=n: rel.startswith(f"{_n}.jsonl")) for n in names])
+    all_refs = []
+    summary: dict[str, Any] = {}
     test_status: list[dict[str, Any]] = []
-    for name, root in data.flight_dirs().items():
-        results, path, status = tracks_for(root, reg.flight_dir(name), root, ctx.out.flight_file(name), index=1,
-                                           ugv=tcfg.ugv, ugv_tracker=localiser, config=track_cfg)
-        refs = [r for r in read_references(path) if r.query_id in test_ids]
+    for name, got in zip(names, done, strict=True):
+        refs = [r for r in read_references(ctx.out.flight_file(name)) if r.query_id in test_ids]
         all_refs += refs
-        test_status += [e for e in status if e["query_id"] in test_ids]
-        statuses = Counter(str(t.status) for q, t in results if q.query_id in test_ids)
-        used = status[0]["ugv_source"] if status else tcfg.ugv
-        summary[name] = {"test_tracks": len(refs), "status": dict(statuses), "ugv_source": used}
+        test_status += got["entries"]
+        summary[name] = {"test_tracks": len(refs), "status": got["status"], "ugv_source": got["ugv_source"]}
     if not all_refs:
         raise DataFormatError(f"no executed track could be recovered for any test query (tracks.ugv: {tcfg.ugv}).",
                               fix="check ugv.csv / the LabelMe 'ugv' shapes and the registration; with the UGV "
@@ -173,21 +206,51 @@ def _segmentation_config(ctx: StageContext) -> Any:
     return dataclasses.replace(seg, out_dir=ctx.out.model_dir, data=data, train=train)
 
 
+_LOADED: dict[tuple[str, str, float], Any] = {}
+"""Checkpoint (path, device, mtime) -> the loaded segmenter, once per process (the driver, or a Ray worker)."""
+
+
+def _segmenter(run_dir: Path, device: str) -> Any:
+    from baselines.segmentation.checkpoint import load_segmenter, resolve_checkpoint
+
+    ckpt = resolve_checkpoint(run_dir, "best")
+    key = (str(ckpt), device, max(p.stat().st_mtime for p in ckpt.iterdir()))
+    if key not in _LOADED:
+        _LOADED[key] = load_segmenter(run_dir, "best", device=device)
+    return _LOADED[key]
+
+
+def _predict_one(item: tuple[Path, list[Any], str, bool], out_dir: Path, progress: bool) -> int:
+    """One flight's test frames through the trained segmenter into ``out_dir`` (on the task's GPU
+    when it asked for one)."""
+    import torch
+
+    from baselines.segmentation.infer import predict_images
+
+    run_dir, frames, checkpoint, gpu = item
+    device = "cuda" if gpu and torch.cuda.is_available() else "cpu"
+    loaded = _segmenter(run_dir, device)
+    predict_images(loaded.model, ((f.frame_id, f.load_rgb()) for f in frames), out_dir, loaded.class_map,
+                   loaded.infer, window=loaded.crop_size, device=device, producer={"checkpoint": checkpoint},
+                   progress=progress)
+    return len(frames)
+
+
 def stage_segment(ctx: StageContext) -> dict[str, Any]:
     from baselines.segmentation.checkpoint import load_segmenter
-    from baselines.segmentation.infer import predict_images
     from baselines.segmentation.train import train_segmentation
 
     seg_cfg = _segmentation_config(ctx)
-    result, test_metrics = train_segmentation(seg_cfg, resume=True)
-    loaded = load_segmenter(result.run_dir, "best")
+    result, test_metrics = train_segmentation(seg_cfg, resume=True)  # one job (a GPU when configured)
+    checkpoint = str(Path(load_segmenter(result.run_dir, "best").path).relative_to(ctx.dir))
     flights, queries = test_queries(ctx)
     needed = sorted({(q.flight, q.frame_id) for q in queries})
-    for name, fd in flights.items():
-        items = [(fid, fd.sequence.frame(fid).load_rgb()) for fl, fid in needed if fl == name]
-        predict_images(loaded.model, items, ctx.out.pred_dir(name), loaded.class_map, loaded.infer,
-                       window=loaded.crop_size,
-                       producer={"checkpoint": str(Path(loaded.path).relative_to(ctx.dir))}, progress=True)
+    names = [n for n in flights if any(fl == n for fl, _ in needed)]
+    gpus = ctx.executor.config.task_gpus
+    items = [(Path(result.run_dir), [flights[n].sequence.frame(fid) for fl, fid in needed if fl == n],
+              checkpoint, gpus > 0) for n in names]
+    ctx.executor.map_folders(_predict_one, items, [ctx.out.pred_dir(n) for n in names],
+                             labels=[f"flight {n}" for n in names], desc="segment", gpus=gpus)
     summary = {"test_metrics": test_metrics, "best_epoch": result.best_epoch,
                "best_val_miou": result.best_val_miou, "epochs": result.epochs_done,
                "weights_init": to_jsonable(getattr(result, "weights_init", None))}
@@ -207,22 +270,29 @@ def uses_predicted_classes(cfg: Any) -> bool:
     return bool(cfg.segmentation.enabled and cfg.segmentation.source == "predicted")
 
 
-def stage_costmap(ctx: StageContext) -> dict[str, Any]:
+def _costmap_one(item: tuple[Any, ...], out_dir: Path, progress: bool) -> dict[str, Any]:
     from costmaps.batch import build_costmaps
 
+    ccfg, predicted, probs_dir, gsd_m, root = item
+    if predicted:
+        built = build_costmaps(out_dir, ccfg, source="probs", inputs=probs_dir, gsd_m=gsd_m,
+                               formats=("npy", "png"), progress=progress)
+    else:
+        built = build_costmaps(out_dir, ccfg, source="labels", flight=root, formats=("npy", "png"),
+                               progress=progress)
+    return {"costmaps": len(built), "source": "probs" if predicted else "labels"}
+
+
+def stage_costmap(ctx: StageContext) -> dict[str, Any]:
     ccfg = _cost_config(ctx.cfg.costs)
     predicted = uses_predicted_classes(ctx.cfg)
-    summary: dict[str, Any] = {}
-    for name, fd in ctx.read("data").flights().items():
-        if predicted:
-            built = build_costmaps(ctx.out.flight_dir(name), ccfg, source="probs",
-                                   inputs=ctx.read("segment").probs_dir(name),
-                                   gsd_m=fd.gsd_m, formats=("npy", "png"), progress=True)
-        else:
-            built = build_costmaps(ctx.out.flight_dir(name), ccfg, source="labels", flight=fd.root,
-                                   formats=("npy", "png"), progress=True)
-        summary[name] = {"costmaps": len(built), "source": "probs" if predicted else "labels"}
-    return summary
+    flights = ctx.read("data").flights()
+    names = list(flights)
+    items = [(ccfg, predicted, ctx.read("segment").probs_dir(n) if predicted else None, flights[n].gsd_m,
+              flights[n].root) for n in names]
+    done = ctx.executor.map_folders(_costmap_one, items, [ctx.out.flight_dir(n) for n in names],
+                                    labels=[f"flight {n}" for n in names], desc="costmap")
+    return dict(zip(names, done, strict=True))
 
 
 # ----------------------------------------------------------------------------- score
@@ -335,12 +405,19 @@ def run(cfg: RunConfig, *, only: str | None = None, from_stage: str | None = Non
     validate_inputs(cfg, log=log)
     if dry_run:
         return run_stages(layout, stages, cfg, only=only, from_stage=from_stage, dry_run=True, log=log)
+    from pipeline.executor import open_executor
+
+    executor = open_executor(cfg.executor)  # a Ray cluster that does not answer stops here, in one line
     layout.root.mkdir(parents=True, exist_ok=True)
     with output_lock(layout.root):
         manifest = build_manifest(cfg, seeds=to_jsonable(cfg.seeds), model_ids=model_ids(cfg),
                                   extra={"run_name": cfg.name})
         write_json(layout.manifest, manifest)
-        outcomes = run_stages(layout, stages, cfg, only=only, from_stage=from_stage, log=log)
+        try:
+            outcomes = run_stages(layout, stages, cfg, only=only, from_stage=from_stage, log=log,
+                                  executor=executor)
+        finally:
+            executor.close()
         write_json(layout.stages_json, outcomes_json(outcomes))
     return outcomes
 

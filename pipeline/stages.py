@@ -51,8 +51,9 @@ class UndeclaredRead(RuntimeError):
 # ----------------------------------------------------------------------------- config view
 WHOLE = "*"
 """Declared by a stage that reads the whole config (it writes the run's manifest into its outputs)."""
-UNHASHED = ("out_dir",)
-"""Top-level keys that never change what a stage writes (where the run folder is)."""
+UNHASHED = ("out_dir", "executor")
+"""Top-level keys that never change what a stage writes (where the run folder is, where its
+work runs: a run on a Ray cluster equals the local run, :mod:`pipeline.executor`)."""
 
 
 def _covered(path: str, declared: Iterable[str]) -> bool:
@@ -138,11 +139,15 @@ class StageContext:
     outputs and markers come only through :meth:`read`, :meth:`soft` and :meth:`markers`.
     """
 
-    def __init__(self, stage: Stage, cfg: Any, layout: RunLayout) -> None:
+    def __init__(self, stage: Stage, cfg: Any, layout: RunLayout, executor: Any = None) -> None:
+        from pipeline.executor import LocalExecutor
+
         self.stage = stage
         self.cfg = ConfigView(cfg, stage.config, stage.name)
         self._layout = layout
         self.out: Any = layout.stage(stage.name)
+        self.executor: Any = executor if executor is not None else LocalExecutor()
+        """Where the stage's per-flight work runs (:mod:`pipeline.executor`); results come back here."""
 
     @property
     def dir(self) -> Path:
@@ -288,9 +293,10 @@ def _clear(folder: Path) -> None:
 
 def run_stages(layout: RunLayout, stages: list[Stage], cfg: Any, *, only: str | None = None,
                from_stage: str | None = None, dry_run: bool = False,
-               log: Callable[[str], None] = print) -> list[StageOutcome]:
+               log: Callable[[str], None] = print, executor: Any = None) -> list[StageOutcome]:
     """Run the stages that need running; a failed stage is recorded and the stages that read
-    it are not run, while independent stages still run."""
+    it are not run, while independent stages still run. ``executor`` runs their per-flight
+    work (default: in this process)."""
     if dry_run:
         return [StageOutcome(st.name, StageStatus.PLANNED if run else StageStatus.SKIPPED, why, key=key)
                 for st, run, why, key in _log_plan(plan_stages(layout, stages, cfg, only=only,
@@ -322,7 +328,7 @@ def run_stages(layout: RunLayout, stages: list[Stage], cfg: Any, *, only: str | 
             outcomes.append(StageOutcome(st.name, StageStatus.SKIPPED, reason, summary=out.summary(), key=key))
             log(f"[skip] {st.name:<12} {reason}")
             continue
-        outcomes.append(_run_one(st, cfg, layout, key, reason, out, failed, log))
+        outcomes.append(_run_one(st, cfg, layout, key, reason, out, failed, log, executor))
     return outcomes
 
 
@@ -334,7 +340,7 @@ def _log_plan(plan: list[tuple[Stage, bool, str, str]], log: Callable[[str], Non
 
 
 def _run_one(st: Stage, cfg: Any, layout: RunLayout, key: str, reason: str, out: StageOutputs,
-             failed: set[str], log: Callable[[str], None]) -> StageOutcome:
+             failed: set[str], log: Callable[[str], None], executor: Any = None) -> StageOutcome:
     status, old = stored(layout, st.name)
     out.dir.mkdir(parents=True, exist_ok=True)
     if st.fresh_on_change and not (status == StageStatus.RUNNING and old == key):
@@ -344,7 +350,7 @@ def _run_one(st: Stage, cfg: Any, layout: RunLayout, key: str, reason: str, out:
     t0 = time.perf_counter()
     token = CURRENT_STAGE.set(st.name)
     try:
-        summary = st.fn(StageContext(st, cfg, layout)) or {}
+        summary = st.fn(StageContext(st, cfg, layout, executor)) or {}
     except Exception as err:  # noqa: BLE001 -- recorded as the stage's result, see below
         seconds = time.perf_counter() - t0
         failed.add(st.name)

@@ -272,6 +272,64 @@ def _batches(queries: Sequence[PlanningQuery], size: int | None) -> Iterator[lis
         yield chunk
 
 
+class LogFill:
+    """One predictions log being filled by one planner: what is owed, accepting batches of
+    records as they come (from this process or from remote workers), and the summary.
+
+    :func:`plan_into_log` is the serial loop over it; an executor that plans the
+    :attr:`chunks` elsewhere hands each chunk's records to :meth:`accept` in the writing
+    process (the only writer of the log) and calls :meth:`finish`.
+    """
+
+    def __init__(self, planner: BatchPlanner, queries: Iterable[PlanningQuery], log: PredictionLog, *,
+                 drop_unlisted: bool = False, expected: Mapping[Key, str] | None = None) -> None:
+        self.planner, self.log = planner, log
+        self.queries = list(queries)
+        self.expected = dict(planner.expected(self.queries) if expected is None else expected)
+        self.stats = log.reconcile(self.expected, drop_unlisted=drop_unlisted)
+        owed: dict[str, list[Key]] = {}
+        for key in self.expected:
+            owed.setdefault(key[0], []).append(key)
+        self.todo = [q for q in self.queries if any(k not in log for k in owed.get(q.query_id, ()))]
+        self.planned = 0
+
+    def chunks(self) -> list[list[PlanningQuery]]:
+        """The queries still owed, in the planner's batches (per frame unless it says)."""
+        return list(_batches(self.todo, self.planner.batch_size))
+
+    def accept(self, records: Iterable[PredictionRecord]) -> int:
+        """Append one batch's records (one fsync); a record for a key the planner did not
+        announce is a bug and is refused."""
+        new = [r for r in records if (r.query_id, r.method) not in self.log]
+        stray = [(r.query_id, r.method) for r in new if (r.query_id, r.method) not in self.expected]
+        if stray:
+            raise DataFormatError(f"planner {self.planner.name!r} returned {stray[0]}, which its "
+                                  "expected() did not announce.", path=self.log.path,
+                                  fix="this is a bug in the planner: announce every method")
+        n = self.log.append(new)
+        self.planned += n
+        return n
+
+    def finish(self) -> LogSummary:
+        """Check that every announced record is there, order the file, summarise."""
+        counts: dict[str, Counter[str]] = {}
+        recon: Counter[str] = Counter()
+        for key in self.expected:
+            rec = self.log.get(key)
+            if rec is None:
+                raise DataFormatError(f"planner {self.planner.name!r} made no record for {key}.",
+                                      path=self.log.path,
+                                      fix="this is a bug in the planner: plan_batch must return every "
+                                          "method it announces")
+            counts.setdefault(rec.method, Counter())[str(rec.status)] += 1
+            if rec.extra.get("reconsidered"):
+                recon[rec.method] += 1
+        self.log.compact(list(self.expected))
+        n = len(self.queries)
+        return LogSummary(n, n - len(self.todo), self.planned, {m: dict(c) for m, c in counts.items()},
+                          dict(recon), self.stats)
+
+
 def plan_into_log(planner: BatchPlanner, queries: Iterable[PlanningQuery], log: PredictionLog, *,
                   drop_unlisted: bool = False, progress: bool = True,
                   on_batch: Callable[[int], None] | None = None) -> LogSummary:
@@ -285,38 +343,13 @@ def plan_into_log(planner: BatchPlanner, queries: Iterable[PlanningQuery], log: 
     """
     from tqdm import tqdm
 
-    qs = list(queries)
-    expected = planner.expected(qs)
-    stats = log.reconcile(expected, drop_unlisted=drop_unlisted)
-    owed: dict[str, list[Key]] = {}
-    for key in expected:
-        owed.setdefault(key[0], []).append(key)
-    todo = [q for q in qs if any(k not in log for k in owed.get(q.query_id, ()))]
-    planned = done = 0
-    with tqdm(total=len(todo), desc=planner.name, unit="query", disable=not progress) as bar:
-        for chunk in _batches(todo, planner.batch_size):
-            new = [r for r in planner.plan_batch(chunk) if (r.query_id, r.method) not in log]
-            stray = [(r.query_id, r.method) for r in new if (r.query_id, r.method) not in expected]
-            if stray:
-                raise DataFormatError(f"planner {planner.name!r} returned {stray[0]}, which its "
-                                      "expected() did not announce.", path=log.path,
-                                      fix="this is a bug in the planner: announce every method")
-            planned += log.append(new)
+    fill = LogFill(planner, queries, log, drop_unlisted=drop_unlisted)
+    done = 0
+    with tqdm(total=len(fill.todo), desc=planner.name, unit="query", disable=not progress) as bar:
+        for chunk in fill.chunks():
+            fill.accept(planner.plan_batch(chunk))
             done += len(chunk)
             bar.update(len(chunk))
             if on_batch is not None:
                 on_batch(done)
-    counts: dict[str, Counter[str]] = {}
-    recon: Counter[str] = Counter()
-    for key in expected:
-        rec = log.get(key)
-        if rec is None:
-            raise DataFormatError(f"planner {planner.name!r} made no record for {key}.", path=log.path,
-                                  fix="this is a bug in the planner: plan_batch must return every "
-                                      "method it announces")
-        counts.setdefault(rec.method, Counter())[str(rec.status)] += 1
-        if rec.extra.get("reconsidered"):
-            recon[rec.method] += 1
-    log.compact(list(expected))
-    return LogSummary(len(qs), len(qs) - len(todo), planned, {m: dict(c) for m, c in counts.items()},
-                      dict(recon), stats)
+    return fill.finish()

@@ -40,18 +40,42 @@ class CachedResponse:
 
 
 class ResponseCache:
-    """A JSONL file of model responses, loaded into memory, appended on every put."""
+    """A JSONL file of model responses, loaded into memory, appended on every put.
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+    :meth:`detached` makes one with no file: a copy of another's entries for a remote worker,
+    whose new answers are kept in :attr:`fresh` for the process that owns the file to add
+    (``pipeline.executor``: the driver is the only writer).
+    """
+
+    def __init__(self, path: str | Path | None) -> None:
+        self.path = None if path is None else Path(path)
         self._entries: dict[str, CachedResponse] = {}
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
+        self.fresh: list[CachedResponse] = []
         self._load()
 
+    @classmethod
+    def detached(cls, entries: list[CachedResponse] | tuple[CachedResponse, ...] = ()) -> ResponseCache:
+        """An in-memory cache holding ``entries`` (no file; new answers go to :attr:`fresh`)."""
+        cache = cls(None)
+        cache._entries = {e.key: e for e in entries}
+        return cache
+
+    def entries(self) -> list[CachedResponse]:
+        """Every entry (what a detached copy starts from)."""
+        with self._lock:
+            return list(self._entries.values())
+
+    def take_fresh(self) -> list[CachedResponse]:
+        """The entries put since the last call (a detached cache's new answers)."""
+        with self._lock:
+            out, self.fresh = self.fresh, []
+        return out
+
     def _load(self) -> None:
-        if not self.path.is_file():
+        if self.path is None or not self.path.is_file():
             return
         text = self.path.read_text(encoding="utf-8")
         if text and not text.endswith("\n"):
@@ -95,7 +119,10 @@ class ResponseCache:
             tokens: dict[str, int] | None = None, meta: dict[str, Any] | None = None) -> CachedResponse:
         entry = CachedResponse(key, tuple(texts), float(latency_s), dict(tokens or {}), dict(meta or {}))
         with self._lock:
-            append_jsonl(self.path, {"key": key, "texts": list(entry.texts), "latency_s": entry.latency_s,
-                                     "tokens": entry.tokens, "meta": entry.meta})
+            if self.path is None:
+                self.fresh.append(entry)
+            else:
+                append_jsonl(self.path, {"key": key, "texts": list(entry.texts), "latency_s": entry.latency_s,
+                                         "tokens": entry.tokens, "meta": entry.meta})
             self._entries[key] = entry
         return entry

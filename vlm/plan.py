@@ -125,11 +125,15 @@ def check_pixel_budgets(cfg: PlanVlmConfig) -> None:
                           fix="use the same min_pixels/max_pixels in 'sampler' and 'transformers'")
 
 
-def build_sampler(cfg: PlanVlmConfig, cache_path: Path | None) -> VlmSampler:
+def build_sampler(cfg: PlanVlmConfig, cache_path: Path | None, *, cache: ResponseCache | None = None
+                  ) -> VlmSampler:
+    """The sampler of ``cfg`` with its backend (a transformers model is loaded here) and the
+    response cache at ``cache_path``, or ``cache`` itself (a detached copy on a remote worker)."""
     check_pixel_budgets(cfg)
     backend = make_backend(cfg.backend, cfg.transformers if cfg.backend == "transformers" else cfg.openai,
                            cfg.sampler.model_adapter)
-    cache = ResponseCache(cache_path) if cache_path is not None else None
+    if cache is None and cache_path is not None:
+        cache = ResponseCache(cache_path)
     return VlmSampler(backend, cfg.sampler, cache)
 
 
@@ -200,31 +204,52 @@ def vlm_planner(cfg: PlanVlmConfig, out: str | Path, *, mode: Mode = "udav", k: 
     and writes the manifest ``<out>.manifest.json`` (with a ``tag``:
     ``<out>.<tag>.manifest.json``: resolved config, model ids, model adapter, versions).
     ``k`` / ``taus`` override the config."""
-    from scenes.manifest import build_manifest
-
     out = Path(out)
+    cfg = with_overrides(cfg, k=k, taus=taus)
+    sampler = build_sampler(cfg, cache_path_of(cfg, out))
+    write_vlm_manifest(manifest_path_of(out, tag), vlm_manifest(cfg, sampler, mode, n_queries))
+    return UdavPlanner(sampler, mode, cfg.udav)
+
+
+def with_overrides(cfg: PlanVlmConfig, *, k: int | None = None, taus: tuple[float, ...] | None = None
+                   ) -> PlanVlmConfig:
+    """``cfg`` with ``k`` / ``taus`` put into its udav section."""
     overrides: dict[str, Any] = {}
     if k is not None:
         overrides["k"] = k
     if taus:
         overrides["taus"] = tuple(taus)
-    if overrides:
-        cfg = dataclasses.replace(cfg, udav=dataclasses.replace(cfg.udav, **overrides))
-    cache_path = cfg.cache if cfg.cache is not None else out.with_name(out.name + ".cache.jsonl")
-    sampler = build_sampler(cfg, cache_path)
-    manifest_path = out.with_name(out.name + (f".{tag}" if tag else "") + ".manifest.json")
-    manifest = build_manifest(cfg, seeds={"udav": cfg.udav.seed},
-                              model_ids={"vlm": sampler.backend.model_id,
-                                         "adapter": sampler.backend.adapter_hash or "",
-                                         "model_adapter": f"{sampler.adapter.name}@{sampler.adapter.version}"},
-                              extra={"mode": mode, "sampler_settings_hash": sampler.settings_hash,
-                                     "n_queries": n_queries, "method_family": sampler.name})
-    if manifest_path.is_file():
-        old = read_json(manifest_path, "run manifest")
-        if old.get("sampler_settings_hash") not in (None, sampler.settings_hash):
-            manifest["previous_sampler_settings_hash"] = old["sampler_settings_hash"]
-    write_json(manifest_path, manifest)
-    return UdavPlanner(sampler, mode, cfg.udav)
+    return dataclasses.replace(cfg, udav=dataclasses.replace(cfg.udav, **overrides)) if overrides else cfg
+
+
+def cache_path_of(cfg: PlanVlmConfig, out: Path) -> Path:
+    """The response cache of the predictions log ``out``: the config's, else ``<out>.cache.jsonl``."""
+    return Path(cfg.cache) if cfg.cache is not None else out.with_name(out.name + ".cache.jsonl")
+
+
+def manifest_path_of(out: Path, tag: str | None = None) -> Path:
+    return out.with_name(out.name + (f".{tag}" if tag else "") + ".manifest.json")
+
+
+def vlm_manifest(cfg: PlanVlmConfig, sampler: VlmSampler, mode: Mode, n_queries: int) -> dict[str, Any]:
+    """The manifest of a VLM predictions log: resolved config, model ids, model adapter, versions."""
+    from scenes.manifest import build_manifest
+
+    return build_manifest(cfg, seeds={"udav": cfg.udav.seed},
+                          model_ids={"vlm": sampler.backend.model_id,
+                                     "adapter": sampler.backend.adapter_hash or "",
+                                     "model_adapter": f"{sampler.adapter.name}@{sampler.adapter.version}"},
+                          extra={"mode": mode, "sampler_settings_hash": sampler.settings_hash,
+                                 "n_queries": n_queries, "method_family": sampler.name})
+
+
+def write_vlm_manifest(path: Path, manifest: dict[str, Any]) -> None:
+    """Write ``manifest``, noting the sampler settings hash of the one it replaces when it changed."""
+    if path.is_file():
+        old = read_json(path, "run manifest")
+        if old.get("sampler_settings_hash") not in (None, manifest.get("sampler_settings_hash")):
+            manifest = {**manifest, "previous_sampler_settings_hash": old["sampler_settings_hash"]}
+    write_json(path, manifest)
 
 
 def plan_vlm(cfg: PlanVlmConfig, queries: list[PlanningQuery], out: str | Path, *,

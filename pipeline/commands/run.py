@@ -10,6 +10,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--only", metavar="STAGE", help="run just this stage (if its outputs are missing or stale)")
     p.add_argument("--from", dest="from_stage", metavar="STAGE", help="redo this stage and every later one")
     p.add_argument("--dry-run", action="store_true", help="print what would run and why, run nothing")
+    p.add_argument("--executor", choices=("local", "ray"), default=None,
+                   help="where per-flight stages run (overrides executor.kind; ray needs udav-toolkit[ray])")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="Ray cluster: HOST:PORT of the head, ray://HOST:10001, or auto (default: a "
+                        "private local Ray instance)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,9 +28,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_main)
 
 
+def with_executor(cfg, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """``cfg`` with ``--executor`` / ``--address`` applied (``--address`` alone means ray)."""
+    import dataclasses
+
+    kind, address = getattr(args, "executor", None), getattr(args, "address", None)
+    if kind is None and address is None:
+        return cfg
+    ex = dataclasses.replace(cfg.executor, kind=kind or "ray",
+                             address=address if address is not None else cfg.executor.address)
+    return dataclasses.replace(cfg, executor=ex)
+
+
 def execute(cfg, args: argparse.Namespace) -> int:  # type: ignore[no-untyped-def]
     from pipeline.run import run
 
+    cfg = with_executor(cfg, args)
     outcomes = run(cfg, only=args.only, from_stage=args.from_stage, dry_run=args.dry_run)
     if args.dry_run:
         return 0

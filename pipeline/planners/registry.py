@@ -28,16 +28,42 @@ from scenes.frames import PlanningQuery
 
 
 @dataclass(frozen=True)
+class RemotePlanner:
+    """How a remote executor builds a job's planner on a pool of actors, each holding one model
+    (which the driver then never loads), and what the driver keeps for it.
+
+    Attributes:
+        build: (actor index, response cache) -> the planner; runs on the actor (the index binds
+            an actor to one server of a list).
+        actors: pool size.
+        gpus: GPUs each actor requests.
+        cache: the response cache file the driver owns (None: no cache); each actor starts from
+            a copy and its new answers are added by the driver.
+        describe: planner -> the manifest to write beside the file (runs on an actor).
+        record: writes that manifest (runs on the driver).
+    """
+
+    build: Callable[[int, Any], BatchPlanner]
+    actors: int = 1
+    gpus: float = 0.0
+    cache: Path | None = None
+    describe: Callable[[Any], dict[str, Any]] | None = None
+    record: Callable[[dict[str, Any]], None] | None = None
+
+
+@dataclass(frozen=True)
 class PlanJob:
     """One predictions file of a planning stage: ``planner`` over ``queries`` into
     ``<stage>/<stem>.jsonl``; ``key`` names it in the stage's summary. ``planner`` may be a
     factory of the file's path (a VLM runner keeps its response cache and manifest beside
-    its file, and loads its model only when its turn comes)."""
+    its file, and loads its model only when its turn comes). ``remote`` (a factory of the
+    file's path too): how a Ray executor plans it on a pool of actors instead of as tasks."""
 
     planner: BatchPlanner | Callable[[Path], BatchPlanner]
     queries: Sequence[PlanningQuery]
     stem: str
     key: str
+    remote: Callable[[Path], RemotePlanner] | None = None
 
 
 @dataclass(frozen=True)
@@ -268,25 +294,57 @@ def check_run_config(cfg: Any, path: str | Path | None = None) -> None:
 
 def run_planner(spec: PlannerSpec, ctx: Any) -> dict[str, Any]:
     """The body of every planning stage: build the spec's jobs (all checks first), fill each
-    predictions file through :func:`planning.log.plan_into_log`, delete files of this stage
-    the config no longer produces, and return the stage summary (``outputs`` lists the files)."""
-    from planning.log import PredictionLog, plan_into_log
+    predictions file through :class:`planning.log.LogFill` (serially, or its query batches as
+    tasks of the run's executor, the records coming back to this process, the only writer),
+    delete files of this stage the config no longer produces, and return the stage summary
+    (``outputs`` lists the files)."""
+    from contextlib import ExitStack
+    from functools import partial
+
+    from planning.log import LogFill, PredictionLog, plan_into_log
 
     jobs = list(spec.jobs(ctx))
+    executor = ctx.executor
     summary: dict[str, Any] = {}
-    outputs = []
-    for job in jobs:
-        path = ctx.out.file(job.stem)
-        planner = job.planner if isinstance(job.planner, BatchPlanner) else job.planner(path)
-        with PredictionLog(path) as log:
-            res = plan_into_log(planner, job.queries, log, drop_unlisted=True, progress=True)
-        outputs.append(path)
-        summary[job.key] = res.brief()
-        if spec.audit is not None:
+    outputs = [ctx.out.file(job.stem) for job in jobs]
+    with ExitStack() as stack:
+        fills = []
+        for job, path in zip(jobs, outputs, strict=True):
+            log = stack.enter_context(PredictionLog(path))
+            if executor.kind != "local" and job.remote is not None:  # a model per actor, file by file
+                summary[job.key] = executor.plan_on_pool(job.remote(path), job.queries, log,
+                                                         desc=spec.stage).brief()
+                continue
+            planner = job.planner if isinstance(job.planner, BatchPlanner) else job.planner(path)
+            if executor.kind == "local":
+                summary[job.key] = plan_into_log(planner, job.queries, log, drop_unlisted=True,
+                                                 progress=True).brief()
+                continue
+            fills.append((job, LogFill(planner, job.queries, log, drop_unlisted=True)))
+        items = [(j, chunk) for j, (_, fill) in enumerate(fills) for chunk in fill.chunks()]
+        batches = executor.map(partial(_plan_chunk, [f.planner for _, f in fills]), items,
+                               labels=[chunk_label(c) for _, c in items], desc=spec.stage)
+        for i, records in batches:
+            fills[items[i][0]][1].accept(records)
+        for job, fill in fills:
+            summary[job.key] = fill.finish().brief()
+    if spec.audit is not None:
+        for path in outputs:
             summary.setdefault("warnings", []).extend(spec.audit(path))
     summary["removed"] = ctx.out.prune(outputs)
     summary["outputs"] = ctx.out.relative(outputs)
     return summary
+
+
+def chunk_label(chunk: Sequence[PlanningQuery]) -> str:
+    """How a failed batch of queries is named in the one-line error."""
+    return f"flight {chunk[0].flight} frame {chunk[0].frame_id}"
+
+
+def _plan_chunk(planners: Sequence[BatchPlanner], item: tuple[int, list[PlanningQuery]]) -> list[Any]:
+    """One batch of one file's queries (a task of a remote executor)."""
+    j, chunk = item
+    return planners[j].plan_batch(chunk)
 
 
 def test_queries(ctx: Any) -> tuple[dict[str, Any], list[PlanningQuery]]:
@@ -310,7 +368,7 @@ def model_ids(cfg: Any) -> dict[str, str]:
     return out
 
 
-__all__ = ["DerivedTau", "PlanJob", "PlannerSpec", "ReportNote", "by_flight", "check_run_config", "chosen_tau",
+__all__ = ["DerivedTau", "PlanJob", "PlannerSpec", "RemotePlanner", "ReportNote", "by_flight", "check_run_config", "chosen_tau",
            "derived_tau",
            "family_labels", "model_ids", "run_planner",
            "planners_from_mapping", "planners_type", "planning_stages", "register", "specs",

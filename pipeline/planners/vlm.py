@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 from eval.labels import FamilyLabels
 from pipeline.inputs import local_inputs
-from pipeline.planners.registry import PlanJob, PlannerSpec, ReportNote, test_queries
+from pipeline.planners.registry import PlanJob, PlannerSpec, RemotePlanner, ReportNote, test_queries
 from scenes.errors import ConfigError
 from vlm.adapters import DEFAULT_ADAPTER, get_adapter
 from vlm.udav import MODES, VlmMode
@@ -96,8 +96,47 @@ def jobs(ctx: Any) -> list[PlanJob]:
             def make(path: Path, _c: Any = mcfg, _m: str = mode) -> Any:
                 return vlm_planner(_c, path, mode=_m, n_queries=len(queries))  # type: ignore[arg-type]
 
-            out.append(PlanJob(make, queries, stem, mode if model is None else f"{model}/{mode}"))
+            def remote(path: Path, _c: Any = mcfg, _m: str = mode) -> RemotePlanner:
+                return vlm_remote(_c, path, _m, len(queries))
+
+            out.append(PlanJob(make, queries, stem, mode if model is None else f"{model}/{mode}", remote=remote))
     return out
+
+
+def _build_on_actor(cfg: Any, mode: str, index: int, cache: Any) -> Any:
+    """The UDAV runner of ``cfg`` on actor ``index`` (bound to one of the vLLM servers)."""
+    import dataclasses
+
+    from vlm.plan import build_sampler
+    from vlm.runner import UdavPlanner
+
+    if cfg.backend == "openai" and len(cfg.openai.base_urls) > 1:
+        url = cfg.openai.base_urls[index % len(cfg.openai.base_urls)]
+        cfg = dataclasses.replace(cfg, openai=dataclasses.replace(cfg.openai, base_urls=(url,)))
+    return UdavPlanner(build_sampler(cfg, None, cache=cache), mode, cfg.udav)  # type: ignore[arg-type]
+
+
+def _describe(cfg: Any, mode: str, n_queries: int, planner: Any) -> dict[str, Any]:
+    from vlm.plan import vlm_manifest
+
+    return vlm_manifest(cfg, planner.sampler, mode, n_queries)  # type: ignore[arg-type]
+
+
+def vlm_remote(cfg: Any, path: Path, mode: str, n_queries: int) -> RemotePlanner:
+    """How a Ray executor plans one VLM file: an actor per vLLM server (``openai``) or one model
+    per actor on a GPU when the model is on CUDA (``transformers``); the response cache and the
+    manifest stay the driver's."""
+    from functools import partial
+
+    from vlm.plan import cache_path_of, manifest_path_of, write_vlm_manifest
+
+    if cfg.backend == "openai":
+        actors, gpus = len(cfg.openai.base_urls), 0.0
+    else:
+        actors, gpus = 1, 0.0 if cfg.transformers.device == "cpu" else 1.0
+    return RemotePlanner(build=partial(_build_on_actor, cfg, mode), actors=actors, gpus=gpus,
+                         cache=cache_path_of(cfg, path), describe=partial(_describe, cfg, mode, n_queries),
+                         record=partial(write_vlm_manifest, manifest_path_of(path)))
 
 
 def external(cfg: Any) -> list[Any]:
