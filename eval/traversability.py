@@ -343,13 +343,14 @@ def _find_mask(masks_dir: Path, flight: str, frame_id: str) -> Path | None:
     return None
 
 
-def load_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (),
-                masks_dir: str | Path | None = None, mask_source: str = "segmentation",
-                cost_config: CostConfig | None = None, gsd_m: float | None = None
-                ) -> tuple[dict[FrameKey, FrameField], list[str]]:
-    """Build the :class:`FrameField` of each frame: from its LabelMe labels in a flight
-    folder when it has them, else from ``masks_dir`` (flagged ``mask_source``, e.g. the
-    segmentation baseline's predictions). Returns (fields, notes)."""
+def build_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (),
+                 masks_dir: str | Path | None = None, mask_source: str = "segmentation",
+                 cost_config: CostConfig | None = None, gsd_m: float | None = None
+                 ) -> dict[FrameKey, FrameField | None]:
+    """The :class:`FrameField` of each frame (None: no mask): from its LabelMe labels in a
+    flight folder when it has them, else from ``masks_dir`` (flagged ``mask_source``, e.g. the
+    segmentation baseline's predictions). Frames are independent, so a run may build each
+    flight's on its own worker and merge the dicts."""
     from costmaps.rasterize import rasterize
     from scenes.flight import read_flight
 
@@ -358,9 +359,7 @@ def load_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (
     for root in flights:
         data = read_flight(root)
         flight_data[data.name] = data
-    fields: dict[FrameKey, FrameField] = {}
-    counts: dict[str, int] = {}
-    lacking = 0
+    fields: dict[FrameKey, FrameField | None] = {}
     for key in dict.fromkeys(frames):
         flight, frame_id = key
         fd = flight_data.get(flight)
@@ -369,21 +368,41 @@ def load_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (
         if label is not None:
             mask = rasterize(label, cfg.classes, unknown=cfg.unknown_labels, mapping=cfg.label_mapping)
             fields[key] = FrameField.from_mask(mask, cfg, gsd_m=g, source="labels", frame_id=frame_id)
-            counts["labels"] = counts.get("labels", 0) + 1
             continue
         path = _find_mask(Path(masks_dir), flight, frame_id) if masks_dir is not None else None
-        if path is not None:
-            fields[key] = FrameField.from_mask(read_mask(path), cfg, gsd_m=g, source=mask_source,
-                                               frame_id=frame_id)
-            counts[mask_source] = counts.get(mask_source, 0) + 1
-        else:
+        fields[key] = None if path is None else FrameField.from_mask(
+            read_mask(path), cfg, gsd_m=g, source=mask_source, frame_id=frame_id)
+    return fields
+
+
+def field_notes(fields: Mapping[FrameKey, FrameField | None], frames: Sequence[FrameKey],
+                cost_config: CostConfig | None = None) -> list[str]:
+    """The notes on where the masks of ``frames`` came from (every frame is a key of ``fields``)."""
+    cfg = cost_config or CostConfig()
+    counts: dict[str, int] = {}
+    lacking = 0
+    for key in dict.fromkeys(frames):
+        f = fields[key]
+        if f is None:
             lacking += 1
+        else:
+            counts[f.source] = counts.get(f.source, 0) + 1
     notes = ["Traversability masks: " + ", ".join(f"{n} frame(s) from {s}" for s, n in counts.items())
              + f"; cost table {cfg.table_hash()}; lethal classes {', '.join(cfg.lethal_classes())}."]
     if lacking:
         notes.append(f"{lacking} frame(s) have no mask; their traversability columns are empty "
                      "(mask_source none).")
-    return fields, notes
+    return notes
+
+
+def load_fields(frames: Sequence[FrameKey], *, flights: Sequence[str | Path] = (),
+                masks_dir: str | Path | None = None, mask_source: str = "segmentation",
+                cost_config: CostConfig | None = None, gsd_m: float | None = None
+                ) -> tuple[dict[FrameKey, FrameField], list[str]]:
+    """:func:`build_fields` of ``frames`` (those with a mask) and :func:`field_notes`."""
+    built = build_fields(frames, flights=flights, masks_dir=masks_dir, mask_source=mask_source,
+                         cost_config=cost_config, gsd_m=gsd_m)
+    return {k: v for k, v in built.items() if v is not None}, field_notes(built, frames, cost_config)
 
 
 def add_traversability(run: ScoredRun, fields: Mapping[FrameKey, FrameField],
@@ -416,14 +435,20 @@ def with_traversability(run: ScoredRun, *, flights: Sequence[str | Path] = (),
                         cost_config: CostConfig | None = None, gsd_m: float | None = None,
                         config: TraversabilityConfig = TraversabilityConfig(),
                         route_refs: Sequence[object] | None = None,
-                        route_tol_px: float | None = None) -> ScoredRun:
+                        route_tol_px: float | None = None,
+                        built: Mapping[FrameKey, FrameField | None] | None = None) -> ScoredRun:
     """:func:`add_traversability` with the masks of the scored frames loaded by
-    :func:`load_fields` and, when ``route_refs`` and ``route_tol_px`` are given, the route
-    sets of :func:`route_sets_from_references` (used by `udav score` and `udav run`)."""
+    :func:`load_fields` (or taken from ``built``, :func:`build_fields` of at least those frames)
+    and, when ``route_refs`` and ``route_tol_px`` are given, the route sets of
+    :func:`route_sets_from_references` (used by `udav score` and `udav run`)."""
     df = run.per_query
     frames = list(zip(df["dataset"].astype(str), df["frame_id"].astype(str), strict=True))
-    fields, notes = load_fields(frames, flights=flights, masks_dir=masks_dir, mask_source=mask_source,
-                                cost_config=cost_config, gsd_m=gsd_m)
+    if built is None:
+        fields, notes = load_fields(frames, flights=flights, masks_dir=masks_dir, mask_source=mask_source,
+                                    cost_config=cost_config, gsd_m=gsd_m)
+    else:
+        fields = {k: f for k in dict.fromkeys(frames) if (f := built[k]) is not None}
+        notes = field_notes(built, frames, cost_config)
     route_sets = None
     if route_refs is not None and route_tol_px is not None:
         route_sets = route_sets_from_references(route_refs, target_tol_px=route_tol_px)

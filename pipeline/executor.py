@@ -52,6 +52,8 @@ class ExecutorConfig:
         num_cpus: CPUs of the private local instance (``address: null``); default all.
         task_cpus: CPUs each per-flight task requests.
         task_gpus: GPUs each segmentation-inference task requests (0: CPU).
+        train_gpus: GPUs the segmentation training job requests (default: 1 when the cluster
+            has a GPU, else 0). With 0 it trains in the driver, on its CPUs, as a local run does.
         max_retries: times Ray reruns a task whose worker died.
         vlm_actors: size of the VLM actor pool, one model each (``openai``: default one
             actor per base URL).
@@ -64,6 +66,7 @@ class ExecutorConfig:
     num_cpus: int | None = None
     task_cpus: float = 1.0
     task_gpus: float = 0.0
+    train_gpus: float | None = None
     max_retries: int = 3
     vlm_actors: int | None = None
     vlm_actor_gpus: float | None = None
@@ -72,8 +75,8 @@ class ExecutorConfig:
         if self.kind not in ("local", "ray"):
             raise ConfigError(f"unknown executor {self.kind!r}.", key="executor.kind",
                               fix="use local (one machine) or ray")
-        for name in ("task_cpus", "task_gpus"):
-            if getattr(self, name) < 0:
+        for name in ("task_cpus", "task_gpus", "train_gpus"):
+            if (getattr(self, name) or 0) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}.", key=f"executor.{name}")
         if self.num_cpus is not None and self.num_cpus < 1:
             raise ConfigError(f"num_cpus must be >= 1, got {self.num_cpus}.", key="executor.num_cpus")
@@ -145,6 +148,7 @@ class LocalExecutor:
 
     kind = "local"
     workers = 1
+    gpus = 0  # the driver's own GPU is used by the work itself (torch), not requested
 
     def __init__(self, config: ExecutorConfig | None = None) -> None:
         self.config = config or ExecutorConfig()
@@ -173,7 +177,9 @@ class RayExecutor:
     def __init__(self, config: ExecutorConfig) -> None:
         self.config = config
         self.ray = _connect(config)
-        self.workers = max(1, int(self.ray.cluster_resources().get("CPU", 1) // max(config.task_cpus, 1e-9)))
+        resources = self.ray.cluster_resources()
+        self.workers = max(1, int(resources.get("CPU", 1) // max(config.task_cpus, 1e-9)))
+        self.gpus = float(resources.get("GPU", 0))
 
     def _remote(self, fn: Callable[..., Any], cpus: float | None, gpus: float | None, name: str) -> Any:
         c = self.config
@@ -248,8 +254,7 @@ class RayExecutor:
         c = self.config
         cache = ResponseCache(remote.cache) if remote.cache is not None else None
         entries = self.ray.put(cache.entries() if cache is not None else None)
-        has_gpu = self.ray.cluster_resources().get("GPU", 0) > 0
-        gpus = c.vlm_actor_gpus if c.vlm_actor_gpus is not None else (remote.gpus if has_gpu else 0.0)
+        gpus = c.vlm_actor_gpus if c.vlm_actor_gpus is not None else (remote.gpus if self.gpus > 0 else 0.0)
         actor_cls = self.ray.remote(PlannerActor).options(
             num_cpus=c.task_cpus, num_gpus=gpus, max_restarts=c.max_retries, max_task_retries=c.max_retries)
         actors = [actor_cls.remote(remote.build, i, entries) for i in range(max(1, c.vlm_actors or remote.actors))]

@@ -236,27 +236,42 @@ def _predict_one(item: tuple[Path, list[Any], str, bool], out_dir: Path, progres
     return len(frames)
 
 
-def stage_segment(ctx: StageContext) -> dict[str, Any]:
-    from baselines.segmentation.checkpoint import load_segmenter
+def _train_one(seg_cfg: Any, out_dir: Path, progress: bool) -> dict[str, Any]:
+    """The segmentation training (resumed from the checkpoints already in ``out_dir``)."""
     from baselines.segmentation.train import train_segmentation
 
+    result, test_metrics = train_segmentation(dataclasses.replace(seg_cfg, out_dir=out_dir), resume=True)
+    return {"test_metrics": test_metrics, "best_epoch": result.best_epoch,
+            "best_val_miou": result.best_val_miou, "epochs": result.epochs_done,
+            "weights_init": to_jsonable(getattr(result, "weights_init", None)),
+            "run_dir": Path(result.run_dir).relative_to(out_dir).as_posix()}
+
+
+def stage_segment(ctx: StageContext) -> dict[str, Any]:
+    from baselines.segmentation.checkpoint import load_segmenter
+
     seg_cfg = _segmentation_config(ctx)
-    result, test_metrics = train_segmentation(seg_cfg, resume=True)  # one job (a GPU when configured)
-    checkpoint = str(Path(load_segmenter(result.run_dir, "best").path).relative_to(ctx.dir))
+    ex = ctx.executor
+    train_gpus = ex.config.train_gpus if ex.config.train_gpus is not None else float(ex.gpus > 0)
+    if train_gpus > 0:  # one job on a GPU of the cluster
+        trained, = ex.map_folders(_train_one, [seg_cfg], [ctx.out.model_dir], labels=["training"],
+                                  desc="train", gpus=train_gpus)
+    else:  # one job on the driver's CPUs: a 1-CPU task would train with other float sums
+        trained = _train_one(seg_cfg, ctx.out.model_dir, True)
+    run_dir = ctx.out.model_dir / trained.pop("run_dir")
+    test_metrics = trained["test_metrics"]
+    checkpoint = str(Path(load_segmenter(run_dir, "best").path).relative_to(ctx.dir))
     flights, queries = test_queries(ctx)
     needed = sorted({(q.flight, q.frame_id) for q in queries})
     names = [n for n in flights if any(fl == n for fl, _ in needed)]
     gpus = ctx.executor.config.task_gpus
-    items = [(Path(result.run_dir), [flights[n].sequence.frame(fid) for fl, fid in needed if fl == n],
+    items = [(run_dir, [flights[n].sequence.frame(fid) for fl, fid in needed if fl == n],
               checkpoint, gpus > 0) for n in names]
     ctx.executor.map_folders(_predict_one, items, [ctx.out.pred_dir(n) for n in names],
                              labels=[f"flight {n}" for n in names], desc="segment", gpus=gpus)
-    summary = {"test_metrics": test_metrics, "best_epoch": result.best_epoch,
-               "best_val_miou": result.best_val_miou, "epochs": result.epochs_done,
-               "weights_init": to_jsonable(getattr(result, "weights_init", None))}
-    write_json(ctx.out.summary_json, summary)
+    write_json(ctx.out.summary_json, trained)
     return {"test_miou": None if test_metrics is None else test_metrics.get("miou"),
-            "best_epoch": result.best_epoch}
+            "best_epoch": trained["best_epoch"]}
 
 
 def _cost_config(costs: dict[str, Any]) -> Any:
@@ -296,6 +311,14 @@ def stage_costmap(ctx: StageContext) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- score
+def _fields_one(item: tuple[list[tuple[str, str]], Path, Any]) -> dict[Any, Any]:
+    """One flight's traversability fields of the scored frames (a task: per-frame work)."""
+    from eval.traversability import build_fields
+
+    frames, root, ccfg = item
+    return build_fields(frames, flights=[root], cost_config=ccfg)
+
+
 def stage_score(ctx: StageContext) -> dict[str, Any]:
     from eval.outputs import write_score_dir
     from eval.scoring import ScoreConfig, load_predictions, references_note, score_records
@@ -304,23 +327,31 @@ def stage_score(ctx: StageContext) -> dict[str, Any]:
 
     preds = load_predictions(ctx.prediction_files())
     manifest = ctx.run_manifest
-    flight_dirs = list(ctx.read("data").flight_dirs().values())
+    dirs = ctx.read("data").flight_dirs()
+    ccfg = _cost_config(ctx.cfg.costs)
+    kinds = (("pathguide", ctx.read("split").references), ("executed", ctx.read("tracks").references))
+    refs = {kind: read_references(path) for kind, path in kinds}
+    frames = list(dict.fromkeys((r.flight, r.frame_id) for rs in refs.values() for r in rs))
+    names = [n for n in dirs if any(f == n for f, _ in frames)]
+    built: dict[Any, Any] = {}  # the per-frame part (masks, clearance fields), flight by flight
+    for _, part in ctx.executor.map(_fields_one, [([k for k in frames if k[0] == n], dirs[n], ccfg) for n in names],
+                                    labels=[f"flight {n}" for n in names], desc="score"):
+        built.update(part)
     summary: dict[str, Any] = {}
     human = str(Method.human())
-    for kind, ref_path in (("pathguide", ctx.read("split").references),
-                           ("executed", ctx.read("tracks").references)):
-        refs = read_references(ref_path)
-        ids = {r.query_id for r in refs}
+    for kind, ref_path in kinds:
+        ids = {r.query_id for r in refs[kind]}
         sub = [p for p in preds if p.record.query_id in ids
                and not (kind == "pathguide" and p.record.method == human)]
-        run = score_records(sub, refs, ScoreConfig(m=ctx.cfg.m, kind=kind))
+        run = score_records(sub, refs[kind], ScoreConfig(m=ctx.cfg.m, kind=kind))
         note = references_note(ref_path)  # the test queries the tracks stage left out, and why
         if note:
             run = dataclasses.replace(run, notes=(*run.notes, note))
-        route_refs = refs if kind == "pathguide" else None
-        run = with_traversability(run, flights=flight_dirs, cost_config=_cost_config(ctx.cfg.costs),
+        route_refs = refs[kind] if kind == "pathguide" else None
+        run = with_traversability(run, cost_config=ccfg,
                                   config=TraversabilityConfig(robot_radius_m=ctx.cfg.robot_radius_m),
-                                  route_refs=route_refs, route_tol_px=None if route_refs is None else 10.0)
+                                  route_refs=route_refs, route_tol_px=None if route_refs is None else 10.0,
+                                  built=built)
         write_score_dir(run, ctx.out.kind_dir(kind), manifest)
         summary[kind] = {"rows": len(run.per_query), "methods": sorted(run.per_query["method"].unique())}
     return summary
