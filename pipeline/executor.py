@@ -130,9 +130,11 @@ FolderFn = Callable[[Any, Path, bool], Any]
 """``fn(item, out_dir, progress) -> summary``: per-flight work that writes only under ``out_dir``."""
 
 
-def _in_scratch(fn: FolderFn, item: Any, before: dict[str, bytes]) -> tuple[Any, dict[str, bytes], list[str]]:
+def _in_scratch(fn: FolderFn, item: Any, before: dict[str, bytes], threads: int | None = None
+                ) -> tuple[Any, dict[str, bytes], list[str]]:
     """Run ``fn`` on a worker in a scratch copy of its output folder; (summary, files written or
     changed, files removed)."""
+    _limit_threads(threads)
     with tempfile.TemporaryDirectory(prefix=SCRATCH_PREFIX) as tmp:
         root = Path(tmp) / "out"
         apply_files(root, before, ())
@@ -149,6 +151,7 @@ class LocalExecutor:
     kind = "local"
     workers = 1
     gpus = 0  # the driver's own GPU is used by the work itself (torch), not requested
+    node_cpus = float(os.cpu_count() or 1)
 
     def __init__(self, config: ExecutorConfig | None = None) -> None:
         self.config = config or ExecutorConfig()
@@ -180,6 +183,14 @@ class RayExecutor:
         resources = self.ray.cluster_resources()
         self.workers = max(1, int(resources.get("CPU", 1) // max(config.task_cpus, 1e-9)))
         self.gpus = float(resources.get("GPU", 0))
+        nodes = [n.get("Resources", {}).get("CPU", 0) for n in self.ray.nodes() if n.get("Alive")]
+        self.node_cpus = float(max(nodes, default=1) or 1)
+        """CPUs of the largest node (the most a task can ask for and still be placed)."""
+
+    def _threads(self, cpus: float | None) -> int:
+        """OpenCV threads of a task: its CPUs (Ray pins OpenMP's; OpenCV's own pool would
+        otherwise take every core of the node, whatever the task asked for)."""
+        return max(1, int(self.config.task_cpus if cpus is None else cpus))
 
     def _remote(self, fn: Callable[..., Any], cpus: float | None, gpus: float | None, name: str) -> Any:
         c = self.config
@@ -215,7 +226,8 @@ class RayExecutor:
             desc: str = "", cpus: float | None = None, gpus: float | None = None) -> Iterator[tuple[int, Any]]:
         """(index, fn(item)) as the tasks finish (``fn`` is shipped once)."""
         fn_ref = self.ray.put(fn)
-        refs = [self._remote(_call, cpus, gpus, f"{desc}:{labels[i]}").remote(fn_ref, item)
+        n = self._threads(cpus)
+        refs = [self._remote(_call, cpus, gpus, f"{desc}:{labels[i]}").remote(fn_ref, item, n)
                 for i, item in enumerate(items)]
         yield from self._gather(refs, labels, desc)
 
@@ -228,7 +240,8 @@ class RayExecutor:
         refs = []
         for i, (item, folder) in enumerate(zip(items, folders, strict=True)):
             before = snapshot(folder, keep[i] if keep is not None else (lambda rel: True))
-            refs.append(self._remote(_in_scratch, cpus, gpus, f"{desc}:{labels[i]}").remote(fn_ref, item, before))
+            refs.append(self._remote(_in_scratch, cpus, gpus, f"{desc}:{labels[i]}").remote(
+                fn_ref, item, before, self._threads(cpus)))
         out: list[Any] = [None] * len(refs)
         for i, (summary, written, removed) in self._gather(refs, labels, desc):
             apply_files(folders[i], written, removed)
@@ -334,7 +347,15 @@ class PlannerActor:
         return i, records, self.cache.take_fresh() if self.cache is not None else []
 
 
-def _call(fn: Callable[[Any], Any], item: Any) -> Any:
+def _limit_threads(n: int | None) -> None:
+    if n is not None:
+        import cv2
+
+        cv2.setNumThreads(n)
+
+
+def _call(fn: Callable[[Any], Any], item: Any, threads: int | None = None) -> Any:
+    _limit_threads(threads)
     return fn(item)
 
 

@@ -220,19 +220,26 @@ def _segmenter(run_dir: Path, device: str) -> Any:
     return _LOADED[key]
 
 
-def _predict_one(item: tuple[Path, list[Any], str, bool], out_dir: Path, progress: bool) -> int:
+def _predict_one(item: tuple[Path, list[Any], str, bool, int], out_dir: Path, progress: bool) -> int:
     """One flight's test frames through the trained segmenter into ``out_dir`` (on the task's GPU
-    when it asked for one)."""
+    when it asked for one). On the CPU it uses the driver's torch thread count: convolutions
+    sum in another order with another count (probabilities differ by ~1e-7, enough to move
+    an A* tie), and a 1-CPU Ray task would otherwise get one thread."""
     import torch
 
     from baselines.segmentation.infer import predict_images
 
-    run_dir, frames, checkpoint, gpu = item
+    run_dir, frames, checkpoint, gpu, threads = item
     device = "cuda" if gpu and torch.cuda.is_available() else "cpu"
     loaded = _segmenter(run_dir, device)
-    predict_images(loaded.model, ((f.frame_id, f.load_rgb()) for f in frames), out_dir, loaded.class_map,
-                   loaded.infer, window=loaded.crop_size, device=device, producer={"checkpoint": checkpoint},
-                   progress=progress)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        predict_images(loaded.model, ((f.frame_id, f.load_rgb()) for f in frames), out_dir, loaded.class_map,
+                       loaded.infer, window=loaded.crop_size, device=device, producer={"checkpoint": checkpoint},
+                       progress=progress)
+    finally:
+        torch.set_num_threads(before)
     return len(frames)
 
 
@@ -265,10 +272,14 @@ def stage_segment(ctx: StageContext) -> dict[str, Any]:
     needed = sorted({(q.flight, q.frame_id) for q in queries})
     names = [n for n in flights if any(fl == n for fl, _ in needed)]
     gpus = ctx.executor.config.task_gpus
+    import torch
+
     items = [(run_dir, [flights[n].sequence.frame(fid) for fl, fid in needed if fl == n],
-              checkpoint, gpus > 0) for n in names]
+              checkpoint, gpus > 0, torch.get_num_threads()) for n in names]
+    # a CPU task asks for the CPUs its threads use (at most a node's): equal floats, no oversubscription
+    cpus = None if gpus > 0 else min(float(torch.get_num_threads()), ctx.executor.node_cpus)
     ctx.executor.map_folders(_predict_one, items, [ctx.out.pred_dir(n) for n in names],
-                             labels=[f"flight {n}" for n in names], desc="segment", gpus=gpus)
+                             labels=[f"flight {n}" for n in names], desc="segment", gpus=gpus, cpus=cpus)
     write_json(ctx.out.summary_json, trained)
     return {"test_miou": None if test_metrics is None else test_metrics.get("miou"),
             "best_epoch": trained["best_epoch"]}

@@ -1,5 +1,5 @@
 """``executor: ray``: the tiny demo on a local Ray cluster (``ray.init(num_cpus=2)``) gives the
-local run's tables and records; a worker killed mid-stage is retried; a driver killed mid-stage
+local run's tables and records, with a worker killed mid-stage (Ray retries it); a driver killed mid-stage
 resumes without redoing finished records; the VLM rows are planned on a pool of actors with the
 driver keeping the response cache; a cluster that does not answer is one line.
 
@@ -58,24 +58,6 @@ def _fresh_from(tiny_run: Path, run: Path, stage: str) -> None:
         shutil.rmtree(run / st)
 
 
-# ----------------------------------------------------------------------------- same numbers
-def test_ray_run_equals_the_local_run(tiny_run: Path, tmp_path: Path) -> None:
-    run = tmp_path / "ray"
-    proc = _udav("run", str(_config(tmp_path / "ray.yaml")), "--out", str(run))
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    done = [ln.split()[1] for ln in proc.stdout.splitlines() if ln.startswith("[done]")]
-    assert done == ALL_STAGES
-    # every per-flight stage went through Ray tasks (one progress bar each, over all flights)
-    for stage in ("data", "register", "tracks", "segment", "costmap", "plan_astar", "plan_cudav"):
-        assert f"{stage}: 100%" in proc.stderr, stage
-    assert json.loads((run / "manifest.json").read_text())["config"]["executor"]["kind"] == "ray"
-    assert_same(snapshot(run), snapshot(tiny_run))
-    _no_scratch_paths(run)
-    # the executor is not in any stage key: the local config finds the Ray run up to date
-    local = _udav("demo", "--config", "demo-tiny", "--out", str(run), "--dry-run")
-    assert local.returncode == 0 and "[run " not in local.stdout, local.stdout
-
-
 # ----------------------------------------------------------------------------- kills
 def _descendants(pid: int) -> set[int]:
     parents: dict[int, int] = {}
@@ -99,9 +81,11 @@ def _title(pid: int) -> str:
         return ""
 
 
-def test_a_worker_killed_mid_stage_is_retried_with_identical_results(tiny_run: Path, tmp_path: Path) -> None:
-    run = tmp_path / "run"
-    _fresh_from(tiny_run, run, "plan_cudav")
+def test_ray_run_equals_the_local_run_even_when_a_worker_dies(tiny_run: Path, tmp_path: Path) -> None:
+    """The whole tiny demo on ``ray.init(num_cpus=2)``, with the worker of one classical UDAV
+    batch SIGKILLed mid-task: Ray reruns the batch, and every table and record equals the
+    local run's."""
+    run = tmp_path / "ray"
     proc = subprocess.Popen([sys.executable, "-m", "pipeline", "run", str(_config(tmp_path / "ray.yaml")),
                              "--out", str(run)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=REPO)
@@ -124,7 +108,17 @@ def test_a_worker_killed_mid_stage_is_retried_with_identical_results(tiny_run: P
     watcher.join()
     assert killed, "no plan_cudav task was seen"
     assert proc.returncode == 0, out[-3000:] + err[-3000:]
+    done = [ln.split()[1] for ln in out.splitlines() if ln.startswith("[done]")]
+    assert done == ALL_STAGES
+    # every per-flight stage went through Ray tasks (one progress bar each, over all flights)
+    for stage in ("data", "register", "tracks", "segment", "costmap", "plan_astar", "plan_cudav", "score"):
+        assert f"{stage}: 100%" in err, stage
+    assert json.loads((run / "manifest.json").read_text())["config"]["executor"]["kind"] == "ray"
     assert_same(snapshot(run), snapshot(tiny_run))
+    _no_scratch_paths(run)
+    # the executor is not in any stage key: the local config finds the Ray run up to date
+    local = _udav("demo", "--config", "demo-tiny", "--out", str(run), "--dry-run")
+    assert local.returncode == 0 and "[run " not in local.stdout, local.stdout
 
 
 KILL_DRIVER = textwrap.dedent("""
