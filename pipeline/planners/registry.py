@@ -323,7 +323,7 @@ def run_planner(spec: PlannerSpec, ctx: Any) -> dict[str, Any]:
             fills.append((job, LogFill(planner, job.queries, log, drop_unlisted=True)))
         items = [(j, chunk) for j, (_, fill) in enumerate(fills) for chunk in fill.chunks()]
         batches = executor.map(partial(_plan_chunk, [f.planner for _, f in fills]), items,
-                               labels=[chunk_label(c) for _, c in items], desc=spec.stage)
+                               labels=[chunk_label(c) for _, c in items], desc=spec.stage) if items else ()
         for i, records in batches:
             fills[items[i][0]][1].accept(records)
         for job, fill in fills:
