@@ -183,6 +183,17 @@ class UgvTrackerConfig:
     """Localisation noise at each end of a move (seed-frame px) ..."""
     position_noise_sizes: float = 0.15
     """... plus this many vehicle sizes: the slack of the physics gate."""
+    max_counter_angle_deg: float = 100.0
+    """Identity by motion: a candidate whose own motion since the previous frame (its patch
+    found again in that frame) points more than this many degrees away from the vehicle's
+    smoothed velocity is another vehicle (one passing the other way), never the UGV, whose
+    heading turns gradually."""
+    refresh_velocity_after: int = 3
+    """Re-acquired after this many lost frames or more, the velocity restarts from the mean motion
+    since the last verified position (shorter losses keep the smoothed one)."""
+    ambiguity_margin: float = 0.1
+    """Two verified candidates more than a vehicle size apart, within this confidence of each
+    other and as near the prediction: the frame is ``lost`` with reason ``ambiguous``."""
 
     def __post_init__(self) -> None:
         if self.appearance not in ("auto", "csrt", "kcf", "mil"):
@@ -266,6 +277,7 @@ class _Candidate:
     motion: float | None
     off_motion: float | None  # canvas px from the centre of the surrounding foreground
     seed_appearance: float  # NCC with the seed's templates only (they never drift)
+    step: NDArray[np.float64] | None = None  # its own motion since the previous frame (canvas px)
 
 
 def _box_at(xy: NDArray[np.float64], bw: int, bh: int) -> tuple[int, int, int, int]:
@@ -291,6 +303,8 @@ class _Evidence:
     moving: bool
     lost_for: int
     level: float  # the median appearance of recent ok frames (0: too few yet)
+    prev_grey: NDArray[np.uint8] | None = None  # (C, C) the previous frame on this canvas
+    vel: NDArray[np.float64] | None = None  # the vehicle's heading velocity (canvas px / frame)
 
     def __post_init__(self) -> None:
         fg = np.zeros((1, 1), bool) if self.fg is None else self.fg
@@ -350,13 +364,48 @@ class _Evidence:
         near = self.grey[max(y - 1, 0):y + h + 1, max(x - 1, 0):x + w + 1].astype(np.float32)
         seed_app, _ = _ncc_best(near, self.seed_bank)
         motion, off = self.motion_share(xy_ref), self.off_motion(xy_ref)
+        step = self.own_step(xy_ref)
         if motion is not None and self.bg_grey is not None:
             # a ghost: the vehicle stood here in the background frames and has left; the
             # difference is then as vehicle-like in the background as in this frame
             bg_app, _ = _ncc_best(self.bg_grey[ya:yb, xa:xb].astype(np.float32), self.bank)
             if bg_app >= app - 0.05:
                 motion, off = 0.0, None
-        return _Candidate(xy_ref, source, app, motion, off, seed_app)
+        return _Candidate(xy_ref, source, app, motion, off, seed_app, step)
+
+    def own_step(self, xy: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """The motion (canvas px) of the patch at ``xy`` since the previous frame: where the
+        patch is found in that frame, within twice the vehicle's speed plus 3 px (None: no
+        previous frame, the window leaves the canvas, or no clear match)."""
+        if self.prev_grey is None or self.vel is None:
+            return None
+        x, y, w, h = _box_at(xy, self.bw, self.bh)
+        r = int(np.ceil(2 * float(np.linalg.norm(self.vel)) + 3))
+        C = self.grey.shape[0]
+        if x - r < 0 or y - r < 0 or x + w + r > C or y + h + r > C or x < 0 or y < 0:
+            return None
+        patch = self.grey[y:y + h, x:x + w].astype(np.float32)
+        if float(patch.std()) < 1.0:
+            return None
+        score = cv2.matchTemplate(self.prev_grey[y - r:y + h + r, x - r:x + w + r].astype(np.float32), patch,
+                                  cv2.TM_CCOEFF_NORMED)
+        _, m, _, loc = cv2.minMaxLoc(score)
+        if not np.isfinite(m) or m < 0.5:
+            return None
+        return np.array([r - loc[0], r - loc[1]], dtype=np.float64)
+
+    def counter_moving(self, c: _Candidate) -> str:
+        """Why ``c`` moves against the vehicle's direction ("" when it does not, or cannot tell)."""
+        if c.step is None or self.vel is None or self.lost_for > self.cfg.coast_frames:
+            return ""
+        v, st = float(np.linalg.norm(self.vel)), float(np.linalg.norm(c.step))
+        if v < 1.5 * self.cfg.moving_canvas_px or st < 0.5 * v:
+            return ""
+        angle = math.degrees(math.acos(float(np.clip(np.dot(c.step, self.vel) / (st * v), -1, 1))))
+        if angle <= self.cfg.max_counter_angle_deg:
+            return ""
+        return (f"{c.source} moves {angle:.0f} deg away from the vehicle's heading (step "
+                f"{np.round(c.step, 1).tolist()}, vehicle {np.round(self.vel, 1).tolist()} canvas px): another vehicle")
 
     def verdict(self, c: _Candidate) -> tuple[float, str]:
         """(confidence in [0, 1], the reason it is not the vehicle or "")."""
@@ -371,6 +420,9 @@ class _Evidence:
             conf *= 0.6 + 0.4 * min(1.0, c.motion / cfg.min_motion)
         if app < cfg.min_appearance:
             return conf, f"appearance match {app:.2f} < {cfg.min_appearance} (not the vehicle)"
+        against = self.counter_moving(c)
+        if against:
+            return conf, against
         if dist > cfg.max_jump * self.size and (c.off_motion is None or c.off_motion > cfg.max_off_motion * self.size
                                                  or c.motion is None or c.motion < cfg.min_motion):
             # a static look-alike on the ground never moves; the vehicle does (or stays put): a jump
@@ -481,6 +533,8 @@ class UgvTracker:
         self.H_seed_from_cur = np.eye(3)
         self.pos = self.centre.copy()
         self.vel = np.zeros(2)
+        self.heading = np.zeros(2)  # the identity check's velocity (fresh after a re-acquisition)
+        self.last_ok = self.pos.copy()
         self.lost_for = 0
         self.levels: deque[float] = deque(maxlen=15)
         self.seed_bank: list[NDArray[np.float32]] = []
@@ -588,6 +642,8 @@ class UgvTracker:
         self.recent.clear()
         self.restart_tracker(view)
         self.vel = np.zeros(2)
+        self.heading = np.zeros(2)  # the identity check's velocity (fresh after a re-acquisition)
+        self.last_ok = self.pos.copy()  # canvas px of the last verified position
         self.lost_for = 0
         self.levels.clear()
         self.history.clear()
@@ -652,6 +708,9 @@ class UgvTracker:
                 not bool(inside_image(pred_frame, *view.frame_wh)):
             return self.coast_outside(view, pred, pred_frame, meta)
         if scored and scored[0][0] == 1.0:
+            rival = self.rival(ev, scored)
+            if rival:
+                return self.lose(view, pred, scored, meta, recentred, why=rival)
             return self.accept(view, ev, scored[0], meta, recentred)
         return self.lose(view, pred, scored, meta, recentred)
 
@@ -667,6 +726,7 @@ class UgvTracker:
             shift = self.centre - pred
             self.A = compose(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]), self.A)
             self.pos, pred = self.pos + shift, pred + shift
+            self.last_ok = self.last_ok + shift
             return pred, True
         return pred, False
 
@@ -712,8 +772,13 @@ class UgvTracker:
         gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * self.lost_for, cfg.max_gate_sizes * size)
         moving = float(np.linalg.norm(self.vel)) > cfg.moving_canvas_px and self.lost_for <= cfg.coast_frames
         level = float(np.median(self.levels)) if len(self.levels) >= 3 else 0.0
+        prev_grey = None
+        if len(self.history) >= 2:
+            im, Hs = self.history[-2]
+            prev_grey = _grey(self.warp(im, compose(self.A, Hs))[0])
         return _Evidence(cfg, view.grey, view.valid, fg, bg_grey, bank, self.seed_bank, pred, gate, self.bw, self.bh,
-                         moving=moving, lost_for=self.lost_for, level=level)
+                         moving=moving, lost_for=self.lost_for, level=level, prev_grey=prev_grey,
+                         vel=self.heading.copy())
 
     def candidates(self, ev: _Evidence, trk_ok: bool, trk_box: Any) -> list[_Candidate | None]:
         """Candidate positions: the appearance tracker's box (when it reports one, ``(x, y,
@@ -744,6 +809,23 @@ class UgvTracker:
         scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
         return scored
 
+    def rival(self, ev: _Evidence, scored: list[Scored]) -> str:
+        """Why the verified winner cannot be told from another verified candidate ("" when it
+        can): one more than a vehicle size away, within ``ambiguity_margin`` of its confidence
+        and about as near the prediction (motion continuity does not choose either)."""
+        best = scored[0]
+        d_best = float(np.linalg.norm(best[2].xy - ev.pred))
+        for other in scored[1:]:
+            if other[0] != 1.0:
+                break
+            apart = float(np.linalg.norm(other[2].xy - best[2].xy))
+            d_other = float(np.linalg.norm(other[2].xy - ev.pred))
+            if apart > ev.size and other[3] >= best[3] - self.cfg.ambiguity_margin and \
+                    abs(d_other - d_best) < 0.5 * ev.size:
+                return (f"ambiguous: two vehicle-like candidates {apart:.0f} canvas px apart ({best[2].source} "
+                        f"{best[3]:.2f}, {other[2].source} {other[3]:.2f}), as near the prediction")
+        return ""
+
     def accept(self, view: CanvasView, ev: _Evidence, best_scored: Scored, meta: dict[str, Any],
                recentred: bool) -> UgvObservation:
         """A verified winner: move there, update the velocity (only while tracking, not on
@@ -754,7 +836,14 @@ class UgvTracker:
         step = best.xy - self.pos
         if self.lost_for == 0:
             self.vel = (1 - cfg.velocity_gain) * self.vel + cfg.velocity_gain * step
+            self.heading = (1 - cfg.velocity_gain) * self.heading + cfg.velocity_gain * step
+        else:  # re-acquired: the heading is the mean motion since the last verified position, and so
+            # is the velocity after a loss of several frames (the coasted one was a guess for that long)
+            self.heading = (best.xy - self.last_ok) / (self.lost_for + 1)
+            if self.lost_for >= cfg.refresh_velocity_after:
+                self.vel = self.heading.copy()
         self.pos = best.xy
+        self.last_ok = self.pos.copy()
         meta.update({"winner": best.source, "appearance": round(best.appearance, 3),
                      "foreground": None if best.motion is None else round(best.motion, 3)})
         reacquired = self.lost_for > 0
@@ -793,10 +882,11 @@ class UgvTracker:
         self.pos = pred
 
     def lose(self, view: CanvasView, pred: NDArray[np.float64], scored: list[Scored], meta: dict[str, Any],
-             recentred: bool) -> UgvObservation:
-        """No candidate verified: ``lost`` at the prediction, with the best candidate's reason."""
+             recentred: bool, why: str = "") -> UgvObservation:
+        """No candidate verified (or two that cannot be told apart, ``why``): ``lost`` at the
+        prediction, with the reason (by default the best candidate's)."""
         self.coast(pred)
-        why = scored[0][4] if scored else "no candidate inside the canvas"
+        why = why or (scored[0][4] if scored else "no candidate inside the canvas")
         meta["best_rejected"] = scored[0][2].source if scored else None
         if recentred:
             self.restart_tracker(view)

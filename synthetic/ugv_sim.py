@@ -53,6 +53,17 @@ class SimConfig:
     blur: bool = True
     noise: float = 2.0
     jpeg_quality: int = 90
+    twin: bool = False
+    """A second vehicle of the same look and size on the same road, driving it the other way
+    in the other lane (``twin_offset`` lengths beside it): the two pass each other half-way."""
+    twin_offset: float = 1.6
+    twin_meets: str = "middle"
+    """Where the two pass: ``middle`` (half-way through the sequence) or ``crown`` (where the
+    vehicle goes under the tree crown: the twin passes while it is hidden)."""
+
+    def __post_init__(self) -> None:
+        if self.twin_meets not in ("middle", "crown"):
+            raise ValueError(f"twin_meets must be 'middle' or 'crown', got {self.twin_meets!r}")
 
 
 @dataclass(frozen=True)
@@ -67,6 +78,7 @@ class SimSequence:
         occluded: (N,) share of the vehicle hidden by the crown.
         shadowed: (N,) share of the vehicle under the canopy shadow.
         config: what made it.
+        twin_boxes_px: (N, 4) the twin's true box (``config.twin``), else None.
     """
 
     frame_ids: list[str]
@@ -77,6 +89,7 @@ class SimSequence:
     shadowed: NDArray[np.float64]
     config: SimConfig
     events: dict[str, list[int]] = field(default_factory=dict)
+    twin_boxes_px: NDArray[np.float64] | None = None
 
     def load(self, frame_id: str) -> NDArray[np.uint8]:
         """(H, W, 3) RGB uint8 of one frame."""
@@ -222,6 +235,19 @@ def _drive(cfg: SimConfig, photo_wh: tuple[int, int], rng: np.random.Generator) 
     return _Track(pos, head, stop, length_g)
 
 
+def _twin(track: _Track, offset: float, meet: int) -> tuple[_Track, NDArray[np.bool_]]:
+    """The same road driven backwards, ``offset`` lengths to the side (the other lane): at
+    frame i the twin is where the vehicle is at frame 2 meet - i, turned round (they pass at
+    frame ``meet``); and the frames it is on the road (before and after, it is beyond it)."""
+    n = len(track.pos)
+    src = 2 * meet - np.arange(n)
+    on = (src >= 0) & (src < n)
+    src = np.clip(src, 0, n - 1)
+    pos, head = track.pos[src], track.heading[src] + np.pi
+    side = np.column_stack([-np.sin(head), np.cos(head)]) * offset * track.length
+    return _Track(pos + side, head, range(0), track.length), on
+
+
 def _camera(cfg: SimConfig, photo_wh: tuple[int, int], scale: NDArray[np.float64],
             rot: NDArray[np.float64], pos: NDArray[np.float64], rng: np.random.Generator
             ) -> NDArray[np.float64]:
@@ -263,14 +289,16 @@ def _body_colour(rng: np.random.Generator) -> tuple[int, int, int]:
 
 
 def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
-                   rng: np.random.Generator) -> list[_Layer]:
+                   rng: np.random.Generator) -> tuple[list[_Layer], int | None]:
     """Ground layers on the path: a canopy shadow (darkening by 0.55, 3.5 lengths across)
     where the vehicle is at 15-30 % of the sequence, a tree crown (0.8 lengths, the photo's
-    grain tinted green) beside its path at 60-80 %, as enabled by ``shadow`` / ``occlusion``."""
+    grain tinted green) beside its path at 60-80 %, as enabled by ``shadow`` / ``occlusion``;
+    and the frame the vehicle passes the crown (None: no crown)."""
     N = cfg.n_frames
     ph, pw = photo.shape[:2]
     length_g = track.length
     layers: list[_Layer] = []
+    crown = None
     if cfg.shadow:
         k = int(rng.integers(int(0.15 * N), int(0.3 * N)))
         r = 3.5 * length_g
@@ -280,7 +308,7 @@ def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
         m = np.asarray(cv2.GaussianBlur(m, (0, 0), 0.12 * r), dtype=np.float32)
         layers.append(("darken", m, track.pos[k] - r * 1.4))
     if cfg.occlusion:
-        k = int(rng.integers(int(0.6 * N), int(0.8 * N)))
+        k = crown = int(rng.integers(int(0.6 * N), int(0.8 * N)))
         r = 0.8 * length_g
         side = np.array([-np.sin(track.heading[k]), np.cos(track.heading[k])]) * 0.35 * length_g
         size = int(r * 3)
@@ -291,7 +319,7 @@ def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
         cv2.fillPoly(alpha, [np.round(_blob(rng, r) + size / 2).astype(np.int32)], 1.0)
         alpha = np.asarray(cv2.GaussianBlur(alpha, (0, 0), 0.08 * r), dtype=np.float32)
         layers.append(("over", np.dstack([tex, alpha]), track.pos[k] + side - size / 2))
-    return layers
+    return layers, crown
 
 
 def _draw_vehicle(frame: NDArray[np.float32],
@@ -395,9 +423,13 @@ def render_sequence(photo: NDArray[np.uint8], config: SimConfig | None = None) -
     Hs = _camera(cfg, (pw, ph), scale, rot, track.pos, rng)
     events: dict[str, list[int]] = {}
     body = _body_colour(rng)
-    layers = _ground_layers(cfg, photo, track, rng)
+    layers, crown = _ground_layers(cfg, photo, track, rng)
     parts = _vehicle_parts(track.length)
     parts[0] = (parts[0][0], body)
+    meet = crown if cfg.twin_meets == "crown" and crown is not None else (N - 1) // 2
+    twin, twin_on = _twin(track, cfg.twin_offset, meet) if cfg.twin else (None, np.zeros(N, bool))
+    twin_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: the rest is drawn as without it
+    twin_boxes = np.full((N, 4), np.nan) if twin is not None else None
     jpeg: list[bytes] = []
     boxes = np.zeros((N, 4))
     occl = np.zeros(N)
@@ -410,6 +442,10 @@ def render_sequence(photo: NDArray[np.uint8], config: SimConfig | None = None) -
                                     borderMode=cv2.BORDER_REFLECT).astype(np.float32)
         polys = [(apply_homography(Hinv, _to_ground(p, track.pos[i], track.heading[i])), col)
                  for p, col in parts]
+        if twin is not None and twin_boxes is not None and twin_on[i]:
+            twin_polys = [(apply_homography(Hinv, _to_ground(p, twin.pos[i], twin.heading[i])), col)
+                          for p, col in parts]
+            twin_boxes[i], _ = _draw_vehicle(frame, twin_polys, twin_rng)
         boxes[i], vmask = _draw_vehicle(frame, polys, rng)
         shad[i], occl[i] = _apply_layers(frame, layers, vmask, Hinv)
         if cfg.blur:
@@ -424,4 +460,7 @@ def render_sequence(photo: NDArray[np.uint8], config: SimConfig | None = None) -
     events["stop"] = list(track.stop)
     events["shadow"] = [int(i) for i in np.flatnonzero(shad > 0.3)]
     events["occluded"] = [int(i) for i in np.flatnonzero(occl > 0.2)]
-    return SimSequence([f"f{i:04d}" for i in range(N)], jpeg, boxes, Hs, occl, shad, cfg, events)
+    if twin_boxes is not None:
+        gap = np.linalg.norm((twin_boxes[:, :2] + twin_boxes[:, 2:]) / 2 - (boxes[:, :2] + boxes[:, 2:]) / 2, axis=1)
+        events["twin_near"] = [int(i) for i in np.flatnonzero(gap < 4 * (boxes[:, 2] - boxes[:, 0]).clip(1))]
+    return SimSequence([f"f{i:04d}" for i in range(N)], jpeg, boxes, Hs, occl, shad, cfg, events, twin_boxes)

@@ -273,3 +273,75 @@ def test_a_vehicle_larger_than_the_canvas_is_tracked_not_refused() -> None:
     with pytest.raises(DataFormatError, match=r"grey levels vary by 0\.00 .*Fix: check that the seed lies on"):
         track_ugv(big.frame_ids[:2], lambda f: flat, big.true_H,
                   UgvSeed(big.frame_ids[0], np.array([100.0, 100.0]), (10.0, 8.0)))
+
+
+# ----------------------------------------------------------------------------- identity
+def test_a_twin_passing_while_the_vehicle_is_hidden_is_never_ok() -> None:
+    """A second vehicle of the same look drives the same road the other way and passes just
+    as the UGV is under the tree crown (``twin_meets: crown``): the localiser must not take
+    it for the UGV. The twin moves against the UGV's heading, so it is rejected: here 1 ok frame
+    of 91 lands on it (the first frame of a re-acquisition), against 31 of 96 with the rule
+    switched off (``max_counter_angle_deg: 180``, checked below too)."""
+    s = render_sequence(_ground(), SimConfig(width=640, height=360, n_frames=120, seed=3, twin=True,
+                                             twin_offset=1.2, twin_meets="crown"))
+    assert s.twin_boxes_px is not None and s.events["twin_near"]
+    twin_boxes = s.twin_boxes_px
+
+    def run(cfg: UgvTrackerConfig) -> tuple[int, int, int]:
+        """(ok frames on the twin, ok frames off the UGV, frames inside the UGV's box)."""
+        obs = track_ugv(s.frame_ids, s.load, s.true_H, _box_seed(s), cfg)
+        on_twin = off = 0
+        for i, f in enumerate(s.frame_ids[1:], 1):
+            o = obs[f]
+            if not o.ok:
+                continue
+            xy = np.asarray(o.xy_px)
+            off += not _inside(s, i, xy)
+            tb = twin_boxes[i]
+            on_twin += bool(np.isfinite(tb).all() and tb[0] <= xy[0] <= tb[2] and tb[1] <= xy[1] <= tb[3])
+        return on_twin, off, sum(_inside(s, i, np.asarray(obs[f].xy_px)) for i, f in enumerate(s.frame_ids))
+
+    on_twin, off, inside = run(UgvTrackerConfig())
+    assert on_twin <= 1 and off <= 1 and inside >= 0.9 * len(s.frame_ids)
+    blind_twin, blind_off, _ = run(UgvTrackerConfig(max_counter_angle_deg=180.0))
+    assert blind_twin >= 20 and blind_off >= 20  # the scene does fool a localiser without the rule
+
+
+def test_a_candidate_moving_against_the_heading_is_another_vehicle() -> None:
+    from types import SimpleNamespace
+
+    from registration.ugv_tracker import _Candidate, _Evidence
+
+    cfg = UgvTrackerConfig()
+    ev = SimpleNamespace(vel=np.array([3.0, 0.0]), lost_for=0, cfg=cfg)
+
+    def cand(step: list[float] | None) -> _Candidate:
+        return _Candidate(np.zeros(2), "motion", 0.9, 0.5, 0.0, 0.9, None if step is None else np.array(step))
+
+    why = _Evidence.counter_moving(ev, cand([-3.0, 0.5]))  # type: ignore[arg-type]
+    assert why.startswith("motion moves 171 deg away from the vehicle's heading") and "another vehicle" in why
+    assert _Evidence.counter_moving(ev, cand([2.0, 2.0])) == ""  # type: ignore[arg-type]  # a turn
+    assert _Evidence.counter_moving(ev, cand([-0.5, 0.0])) == ""  # type: ignore[arg-type]  # too slow to tell
+    assert _Evidence.counter_moving(ev, cand(None)) == ""  # type: ignore[arg-type]
+    ev.lost_for = cfg.coast_frames + 1  # the heading is stale
+    assert _Evidence.counter_moving(ev, cand([-3.0, 0.0])) == ""  # type: ignore[arg-type]
+
+
+def test_two_look_alikes_equally_near_the_prediction_are_ambiguous() -> None:
+    from types import SimpleNamespace
+
+    from registration.ugv_tracker import UgvTracker, _Candidate
+
+    trk = UgvTracker(UgvTrackerConfig())
+    ev = SimpleNamespace(pred=np.array([100.0, 100.0]), size=10.0)
+
+    def scored(x: float, y: float, conf: float, ok: float = 1.0) -> tuple[float, float, _Candidate, float, str]:
+        c = _Candidate(np.array([x, y]), "motion", conf, 0.5, 0.0, conf)
+        return (ok, conf, c, conf, "" if ok else "rejected")
+
+    twins = [scored(106, 100, 0.90), scored(94, 101, 0.86)]  # 12 px apart, both 6 px from the prediction
+    assert trk.rival(ev, twins).startswith("ambiguous: two vehicle-like candidates 12 canvas px apart")  # type: ignore[arg-type]
+    assert trk.rival(ev, [scored(101, 100, 0.90), scored(120, 100, 0.88)]) == ""  # type: ignore[arg-type]  # nearer wins
+    assert trk.rival(ev, [scored(106, 100, 0.90), scored(94, 101, 0.60)]) == ""  # type: ignore[arg-type]  # clearly worse
+    assert trk.rival(ev, [scored(106, 100, 0.90), scored(103, 100, 0.89)]) == ""  # type: ignore[arg-type]  # the same object
+    assert trk.rival(ev, [scored(106, 100, 0.90), scored(94, 101, 0.89, ok=0.0)]) == ""  # type: ignore[arg-type]

@@ -254,7 +254,15 @@ def test_accept_after_a_loss_is_a_reacquisition() -> None:
     assert best[2].source == "tracker"
     obs = tr.accept(view, ev, best, {}, recentred=False)
     assert obs.meta["reacquired"] and tr.lost_for == 0
-    assert np.array_equal(tr.vel, [0.5, 0.0])  # no velocity from a re-acquisition
+    # lost for refresh_velocity_after (3) frames: the velocity restarts from the mean motion since
+    # the last verified position (it stood still), not from the coasted guess
+    assert np.array_equal(tr.vel, [0.0, 0.0]) and np.array_equal(tr.heading, [0.0, 0.0])
+    tr1, _ = _started()
+    tr1.vel = np.array([0.5, 0.0])
+    tr1.lost_for = 1  # a short loss keeps the smoothed velocity
+    view1, ev1, _ = _next_frame(tr1, 0, 0)
+    tr1.accept(view1, ev1, tr1.rank(ev1, tr1.candidates(ev1, True, tr1.box_at(tr1.centre)))[0], {}, recentred=False)
+    assert np.array_equal(tr1.vel, [0.5, 0.0])
     assert len(made) == 2  # re-initialised although the tracker won
     tr2, made2 = _started()
     view, ev, _ = _next_frame(tr2, 0, 0)
