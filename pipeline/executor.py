@@ -149,7 +149,6 @@ class LocalExecutor:
     """Everything in the driver process, one flight after another (the default)."""
 
     kind = "local"
-    workers = 1
     gpus = 0  # the driver's own GPU is used by the work itself (torch), not requested
     node_cpus = float(os.cpu_count() or 1)
 
@@ -180,9 +179,7 @@ class RayExecutor:
     def __init__(self, config: ExecutorConfig) -> None:
         self.config = config
         self.ray = _connect(config)
-        resources = self.ray.cluster_resources()
-        self.workers = max(1, int(resources.get("CPU", 1) // max(config.task_cpus, 1e-9)))
-        self.gpus = float(resources.get("GPU", 0))
+        self.gpus = float(self.ray.cluster_resources().get("GPU", 0))
         nodes = [n.get("Resources", {}).get("CPU", 0) for n in self.ray.nodes() if n.get("Alive")]
         self.node_cpus = float(max(nodes, default=1) or 1)
         """CPUs of the largest node (the most a task can ask for and still be placed)."""

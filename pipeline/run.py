@@ -43,11 +43,10 @@ from scenes.methods import Method
 
 
 # ----------------------------------------------------------------------------- data, split
-def _generate_one(item: tuple[Any, str], out_dir: Path, progress: bool) -> str:
+def _generate_one(scfg: Any, out_dir: Path, progress: bool) -> str:
     """One synthetic flight into ``out_dir`` (a task: the driver puts it in the data folder)."""
     from synthetic import generate_flight
 
-    scfg, _name = item
     generate_flight(out_dir, scfg, progress=progress)
     return str(scfg.name)
 
@@ -65,9 +64,9 @@ def stage_data(ctx: StageContext) -> dict[str, Any]:
             base = (SyntheticConfig.tiny(seed=fl.synthetic.seed) if fl.synthetic.tiny
                     else SyntheticConfig(seed=fl.synthetic.seed))
             opts = {**dataclasses.asdict(base), **fl.synthetic.options, "name": fl.name}
-            made.append((from_dict(SyntheticConfig, opts, prefix=f"flights.{fl.name}.synthetic.options."), fl.name))
-    ctx.executor.map_folders(_generate_one, made, [ctx.out.synthetic_dir(n) for _, n in made],
-                             labels=[f"flight {n}" for _, n in made], desc="data")
+            made.append(from_dict(SyntheticConfig, opts, prefix=f"flights.{fl.name}.synthetic.options."))
+    ctx.executor.map_folders(_generate_one, made, [ctx.out.synthetic_dir(c.name) for c in made],
+                             labels=[f"flight {c.name}" for c in made], desc="data")
     flights: dict[str, str] = {}
     summary: dict[str, Any] = {}
     for fl in ctx.cfg.flights:
@@ -255,7 +254,7 @@ def _train_one(seg_cfg: Any, out_dir: Path, progress: bool) -> dict[str, Any]:
 
 
 def stage_segment(ctx: StageContext) -> dict[str, Any]:
-    from baselines.segmentation.checkpoint import load_segmenter
+    from baselines.segmentation.checkpoint import resolve_checkpoint
 
     seg_cfg = _segmentation_config(ctx)
     ex = ctx.executor
@@ -267,7 +266,7 @@ def stage_segment(ctx: StageContext) -> dict[str, Any]:
         trained = _train_one(seg_cfg, ctx.out.model_dir, True)
     run_dir = ctx.out.model_dir / trained.pop("run_dir")
     test_metrics = trained["test_metrics"]
-    checkpoint = str(Path(load_segmenter(run_dir, "best").path).relative_to(ctx.dir))
+    checkpoint = str(resolve_checkpoint(run_dir, "best").relative_to(ctx.dir))  # the tasks load the model
     flights, queries = test_queries(ctx)
     needed = sorted({(q.flight, q.frame_id) for q in queries})
     names = [n for n in flights if any(fl == n for fl, _ in needed)]
