@@ -120,6 +120,8 @@ class UgvTrackerConfig:
     """The vehicle's larger box side on the canvas (small vehicles are upsampled, at most max_upsample)."""
     max_upsample: float = 4.0
     """Largest canvas scale (canvas px per seed-frame px)."""
+    large_canvas_frac: float = 0.25
+    """A vehicle larger than this fraction of the canvas side at its own scale is shrunk to it."""
     min_scale: float = 0.02
     """Smallest canvas scale: a vehicle larger than a quarter of the canvas is shrunk to a
     quarter (area-averaged first, so that its texture does not alias), down to this scale."""
@@ -130,10 +132,18 @@ class UgvTrackerConfig:
     """The canvas is re-centred (and the tracker re-initialised) when the vehicle is this
     fraction of the canvas side away from its centre."""
     background_lags: tuple[int, ...] = (4, 7, 10, 14, 18)
+    background_lengths: float = 1.0
+    """The shortest lag is stretched until the vehicle moves this many of its sizes in it ..."""
+    max_background_lag: int = 60
+    """... up to this many frames (the history kept)."""
     """Earlier frames (lags) whose per-pixel median on the canvas is the background."""
     fg_sigma: float = 4.0
     """Foreground: difference above this many robust noise sigmas ..."""
     fg_min_level: float = 14.0
+    shadow_ratio: tuple[float, float] = (0.3, 0.92)
+    """Foreground that is the background darkened by a ratio in this range in every channel ..."""
+    shadow_chroma: float = 0.1
+    """... with the channels' ratios this close is a shadow, not the vehicle (0: no shadow test)."""
     """... and above this many grey levels (0-255, the largest channel difference)."""
     min_appearance: float = 0.55
     """A candidate needs this NCC with the template bank to be reported ok."""
@@ -162,11 +172,17 @@ class UgvTrackerConfig:
     gate_sizes: float = 1.5
     """Search gate radius around the prediction, in vehicle sizes ..."""
     gate_growth_px: float = 2.0
-    """... plus this many canvas px per lost frame, up to max_gate_sizes vehicle sizes."""
+    """... plus this many canvas px per lost frame ..."""
+    gate_turn: float = 0.04
+    """... plus this times the speed (canvas px / frame) times the lost frames squared (a
+    turning vehicle leaves the straight prediction quadratically), up to max_gate_sizes sizes."""
     max_gate_sizes: float = 4.0
     """Largest gate radius in vehicle sizes."""
     coast_frames: int = 15
-    """Lost longer than this: the prediction stops moving (velocity decays to zero)."""
+    """Lost longer than this: the prediction stops moving (velocity decays to zero) ..."""
+    lost_search: Literal["centre", "prediction"] = "centre"
+    """... and the search restarts under the frame's centre (the drone keeps the UGV in view),
+    or (``prediction``) stays where the prediction stopped."""
     velocity_gain: float = 0.35
     """Weight of the newest displacement in the smoothed velocity."""
     max_speed_mps: float = 2.0
@@ -196,6 +212,9 @@ class UgvTrackerConfig:
     other and as near the prediction: the frame is ``lost`` with reason ``ambiguous``."""
 
     def __post_init__(self) -> None:
+        if self.lost_search not in ("centre", "prediction"):
+            raise ConfigError(f"lost_search must be centre or prediction; got {self.lost_search!r}.",
+                              key="lost_search")
         if self.appearance not in ("auto", "csrt", "kcf", "mil"):
             raise ConfigError(f"appearance must be auto, csrt, kcf or mil; got {self.appearance!r}.",
                               key="appearance")
@@ -255,13 +274,17 @@ def estimate_box_wh(img: NDArray[np.uint8], xy_px: NDArray[np.float64], default_
     return max(bw, 3.0), max(bh, 3.0)
 
 
-def _ncc_best(window: NDArray[np.float32], bank: list[NDArray[np.float32]]) -> tuple[float, NDArray[np.float64]]:
-    """Best NCC of any bank template inside ``window`` and the match centre (window px)."""
+def _ncc_best(window: NDArray[np.float32], bank: list[NDArray[np.float32]],
+              allowed: NDArray[np.bool_] | None = None) -> tuple[float, NDArray[np.float64]]:
+    """Best NCC of any bank template inside ``window`` and the match centre (window px);
+    ``allowed`` (the score map's shape): the top-left positions that may match."""
     best, where = -1.0, np.array([window.shape[1] / 2, window.shape[0] / 2])
     for t in bank:
         if window.shape[0] < t.shape[0] or window.shape[1] < t.shape[1] or float(t.std()) < 1.0:
             continue
         score = cv2.matchTemplate(window, t, cv2.TM_CCOEFF_NORMED)
+        if allowed is not None and allowed.shape == score.shape:
+            score = np.where(allowed, score, -1.0).astype(np.float32)
         _, m, _, loc = cv2.minMaxLoc(score)
         if np.isfinite(m) and m > best:
             best = float(m)
@@ -278,6 +301,15 @@ class _Candidate:
     off_motion: float | None  # canvas px from the centre of the surrounding foreground
     seed_appearance: float  # NCC with the seed's templates only (they never drift)
     step: NDArray[np.float64] | None = None  # its own motion since the previous frame (canvas px)
+
+
+def _local_scale(M: NDArray[np.float64], at: NDArray[np.float64]) -> float:
+    """The linear scale of ``M``'s inverse image about the target point ``at``: target px per
+    source px there (the square root of the Jacobian's determinant)."""
+    Minv = invert(M)
+    p = apply_homography(Minv, np.array([at, at + [1.0, 0.0], at + [0.0, 1.0]]))
+    det = abs(float(np.linalg.det(np.column_stack([p[1] - p[0], p[2] - p[0]]))))
+    return 1.0 / math.sqrt(max(det, 1e-12))
 
 
 def _box_at(xy: NDArray[np.float64], bw: int, bh: int) -> tuple[int, int, int, int]:
@@ -305,6 +337,8 @@ class _Evidence:
     level: float  # the median appearance of recent ok frames (0: too few yet)
     prev_grey: NDArray[np.uint8] | None = None  # (C, C) the previous frame on this canvas
     vel: NDArray[np.float64] | None = None  # the vehicle's heading velocity (canvas px / frame)
+    bg_valid: NDArray[np.bool_] | None = None  # (C, C) where the background saw the ground
+    last_ok: NDArray[np.float64] | None = None  # (2,) canvas px of the last verified position
 
     def __post_init__(self) -> None:
         fg = np.zeros((1, 1), bool) if self.fg is None else self.fg
@@ -330,35 +364,53 @@ class _Evidence:
 
     def motion_share(self, xy: NDArray[np.float64]) -> float | None:
         """Share of the box at ``xy`` that is foreground (None: no background yet)."""
-        if self.fg is None:
+        if self.fg is None or not self.seen(xy):
             return None
         x, y, w, h = _box_at(xy, self.bw, self.bh)
         sub = self.fg[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
         return float(sub.mean()) if sub.size else 0.0
 
+    def seen(self, xy: NDArray[np.float64]) -> bool:
+        """Whether the background saw (nearly) all of the box at ``xy``: the camera moves, and
+        where no earlier frame looked there is no foreground to tell."""
+        x, y, w, h = _box_at(xy, self.bw, self.bh)
+        seen = self.valid if self.bg_valid is None else self.bg_valid
+        sub = seen[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
+        return bool(sub.size == w * h and sub.mean() >= 0.9)
+
     def off_motion(self, xy: NDArray[np.float64]) -> float | None:
-        """Distance (canvas px) from ``xy`` to the centre of the vehicle-sized foreground
-        blob that covers most of its box (None: no such blob)."""
-        if self.fg is None:
+        """Distance (canvas px) from ``xy`` to the centre of the foreground around it: in its
+        box grown by a quarter on every side (None: too little foreground there for a verdict,
+        or so much that it is merged with something else). The window, not the whole blob: a
+        large or slow vehicle's blob also holds the trail it leaves in the background."""
+        if self.fg is None or not self.seen(xy):
             return None
         x, y, w, h = _box_at(xy, self.bw, self.bh)
-        sub = self.lab[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
-        ids, counts = np.unique(sub[sub > 0], return_counts=True)
-        if not ids.size or counts.max() < 0.15 * w * h:
+        mx, my = w // 4, h // 4
+        xa, ya = max(x - mx, 0), max(y - my, 0)
+        sub = self.fg[ya:max(y + h + my, 0), xa:max(x + w + mx, 0)]
+        n = int(sub.sum())
+        if n < 0.15 * w * h or n > 0.85 * sub.size:
             return None
-        b = int(ids[np.argmax(counts)])
-        if not 0.25 * w * h <= self.stats[b, cv2.CC_STAT_AREA] <= 2.5 * w * h:
-            return None  # merged with something else, or a fragment: no verdict
-        return float(np.linalg.norm(self.cents[b] - xy))
+        ys, xs = np.nonzero(sub)
+        return float(np.linalg.norm(np.array([xa + xs.mean(), ya + ys.mean()]) - xy))
 
     def candidate(self, xy: NDArray[np.float64], source: str, search: int = 2) -> _Candidate | None:
-        """The best bank match within ``search`` px of ``xy`` (None: not fully on the canvas)."""
+        """The best bank match within ``search`` px of ``xy`` (None: no box there on the canvas
+        with at least 85 % of it in the frame)."""
         x, y, w, h = _box_at(xy, self.bw, self.bh)
         C = self.grey.shape[0]
-        xa, ya, xb, yb = x - search, y - search, x + w + search, y + h + search
-        if xa < 0 or ya < 0 or xb > C or yb > C or not self.valid[ya:yb, xa:xb].all():
+        # the search window, clipped to the canvas; near the frame's edge only positions with
+        # at least 85 % of the box in the frame may match
+        xa, ya, xb, yb = max(x - search, 0), max(y - search, 0), min(x + w + search, C), min(y + h + search, C)
+        if xb - xa < w or yb - ya < h:
             return None
-        app, where = _ncc_best(self.grey[ya:yb, xa:xb].astype(np.float32), self.bank)
+        ii = cv2.integral(self.valid[ya:yb, xa:xb].astype(np.uint8))
+        share = (ii[h:, w:] - ii[:-h, w:] - ii[h:, :-w] + ii[:-h, :-w]) / float(w * h)
+        allowed = share >= 0.85
+        if not allowed.any():
+            return None
+        app, where = _ncc_best(self.grey[ya:yb, xa:xb].astype(np.float32), self.bank, allowed)
         xy_ref = np.array([xa + where[0], ya + where[1]])
         x, y, w, h = _box_at(xy_ref, self.bw, self.bh)
         near = self.grey[max(y - 1, 0):y + h + 1, max(x - 1, 0):x + w + 1].astype(np.float32)
@@ -368,7 +420,7 @@ class _Evidence:
         if motion is not None and self.bg_grey is not None:
             # a ghost: the vehicle stood here in the background frames and has left; the
             # difference is then as vehicle-like in the background as in this frame
-            bg_app, _ = _ncc_best(self.bg_grey[ya:yb, xa:xb].astype(np.float32), self.bank)
+            bg_app, _ = _ncc_best(self.bg_grey[ya:yb, xa:xb].astype(np.float32), self.bank, allowed)
             if bg_app >= app - 0.05:
                 motion, off = 0.0, None
         return _Candidate(xy_ref, source, app, motion, off, seed_app, step)
@@ -420,13 +472,18 @@ class _Evidence:
             conf *= 0.6 + 0.4 * min(1.0, c.motion / cfg.min_motion)
         if app < cfg.min_appearance:
             return conf, f"appearance match {app:.2f} < {cfg.min_appearance} (not the vehicle)"
-        against = self.counter_moving(c)
+        # its own motion is measured on one frame pair and can mislead; while tracking, a
+        # candidate on the prediction is the vehicle by continuity (a look-alike beside it is
+        # more than a third of a size away)
+        against = "" if self.lost_for == 0 and dist < 0.35 * self.size else self.counter_moving(c)
         if against:
             return conf, against
-        if dist > cfg.max_jump * self.size and (c.off_motion is None or c.off_motion > cfg.max_off_motion * self.size
-                                                 or c.motion is None or c.motion < cfg.min_motion):
-            # a static look-alike on the ground never moves; the vehicle does (or stays put): a jump
-            # must land on the centre of a vehicle-sized moving blob
+        stayed = self.last_ok is not None and float(np.linalg.norm(c.xy - self.last_ok)) <= cfg.max_jump * self.size
+        if dist > cfg.max_jump * self.size and not stayed and (
+                c.off_motion is None or c.off_motion > cfg.max_off_motion * self.size
+                or c.motion is None or c.motion < cfg.min_motion):
+            # a static look-alike on the ground never moves; the vehicle does (or stays put, where
+            # it was last verified: it stopped): a jump must land on the centre of a moving blob
             return conf, (f"{c.source} jumps {dist:.0f} canvas px from the prediction without a moving blob "
                           f"there (foreground {0.0 if c.motion is None else c.motion:.2f})")
         centred = c.off_motion is not None and c.off_motion <= cfg.max_off_motion * self.size and \
@@ -533,6 +590,7 @@ class UgvTracker:
         self.H_seed_from_cur = np.eye(3)
         self.pos = self.centre.copy()
         self.vel = np.zeros(2)
+        self.omega = 0.0  # turn rate of the velocity (rad / frame, smoothed)
         self.heading = np.zeros(2)  # the identity check's velocity (fresh after a re-acquisition)
         self.last_ok = self.pos.copy()
         self.lost_for = 0
@@ -540,8 +598,9 @@ class UgvTracker:
         self.seed_bank: list[NDArray[np.float32]] = []
         self.recent: deque[list[NDArray[np.float32]]] = deque(maxlen=max(cfg.bank_size - 1, 1))
         self.history: deque[tuple[NDArray[np.uint8], NDArray[np.float64]]] = deque(
-            maxlen=max(cfg.background_lags) + 1)
+            maxlen=max(cfg.max_background_lag, max(cfg.background_lags)) + 1)
         self.trk: AppearanceTracker | None = None
+        self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -553,12 +612,13 @@ class UgvTracker:
 
     def warp(self, img: NDArray[np.uint8], M: NDArray[np.float64]) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
         """``img`` warped by ``M`` (canvas <- image) onto the (C, C) canvas, and where it is
-        valid. When the canvas shrinks the image (a large vehicle, ``k`` < 1) the image is
-        first area-averaged to about the canvas scale (OpenCV's warps sample, they do not
+        valid. When the canvas shrinks the image (a large vehicle, or a camera that has
+        descended since the seed) the image is first area-averaged to about the canvas scale (OpenCV's warps sample, they do not
         average), so that fine texture does not alias."""
         C = self.C
-        if self.k < 0.75:
-            f = min(1.0, 1.25 * self.k)
+        s = _local_scale(M, self.centre)
+        if s < 0.75 and min(img.shape[:2]) * 1.25 * s >= 2:
+            f = min(1.0, 1.25 * s)
             img = np.asarray(cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
             M = compose(M, np.diag([1 / f, 1 / f, 1.0]))
         can = cv2.warpPerspective(img, M, (C, C), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
@@ -615,7 +675,7 @@ class UgvTracker:
         self.wh = wh = seed.box_wh_px or estimate_box_wh(img0, seed.xy_px, cfg.point_box_px)
         # small vehicles are enlarged to canvas_target_px; one that would fill more than a
         # quarter of the canvas at its own scale is shrunk to a quarter (down to min_scale)
-        fit = min(1.0, 0.25 * self.C / max(wh))
+        fit = min(1.0, cfg.large_canvas_frac * self.C / max(wh))
         self.k = float(np.clip(max(cfg.canvas_target_px / max(wh), fit), cfg.min_scale, cfg.max_upsample))
         self.bw, self.bh = max(int(round(wh[0] * self.k)), 6), max(int(round(wh[1] * self.k)), 6)
         self.size = float(max(self.bw, self.bh))
@@ -626,6 +686,9 @@ class UgvTracker:
         view = CanvasView(seed.frame_id, M, can_rgb, _grey(can_rgb), valid, (img0.shape[1], img0.shape[0]))
         self.pos = self.centre.copy()
         self.seed_bank = self.templates_at(view.grey, self.pos, cfg.seed_angles_deg)
+        self.seed_grey = view.grey.copy()
+        self.seed_dir: float | None = None
+        self.turned: dict[int, list[NDArray[np.float32]]] = {}
         where = (f"frame {seed.frame_id}: the seed box at {np.round(seed.xy_px, 1).tolist()} "
                  f"({wh[0]:.0f} x {wh[1]:.0f} px)")
         if not self.seed_bank:
@@ -642,12 +705,13 @@ class UgvTracker:
         self.recent.clear()
         self.restart_tracker(view)
         self.vel = np.zeros(2)
+        self.omega = 0.0
         self.heading = np.zeros(2)  # the identity check's velocity (fresh after a re-acquisition)
         self.last_ok = self.pos.copy()  # canvas px of the last verified position
         self.lost_for = 0
         self.levels.clear()
         self.history.clear()
-        self.history.append((img0, self.H_seed_from_cur.copy()))
+        self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
         if self.physics is not None:
@@ -691,11 +755,13 @@ class UgvTracker:
             self.t_now = self.physics.time_of(frame_id)
         self.H_seed_from_cur = compose(self.H_seed_from_cur, np.asarray(H_prev_from_cur, dtype=np.float64))
         img = _rgb(image)
+        if self.cfg.lost_search == "centre" and self.lost_for > self.cfg.coast_frames:
+            self.search_from_centre(img.shape[1], img.shape[0])
         pred, recentred = self.predict()
         view = self.to_canvas(frame_id, img)
         pred_frame = apply_homography(invert(view.M), pred[None])[0]
         fg, bg_grey = self.foreground(view)
-        self.history.append((img, self.H_seed_from_cur.copy()))
+        self.remember(img, view.M)
         if recentred:  # the tracker's coordinates moved: it restarts at this frame's answer
             trk_ok, trk_box = False, None
         else:
@@ -715,6 +781,15 @@ class UgvTracker:
         return self.lose(view, pred, scored, meta, recentred)
 
     # ------------------------------------------------------------ the phases of update
+
+    def search_from_centre(self, width: int, height: int) -> None:
+        """Lost for longer than ``coast_frames``: the coasted prediction means little by now, and
+        the drone keeps its UGV in view, so the search restarts under the frame's centre (the
+        physics gate still bounds how far a re-acquisition may be from the last verified
+        position)."""
+        M = compose(self.A, self.H_seed_from_cur)
+        self.pos = apply_homography(M, np.array([[(width - 1) / 2, (height - 1) / 2]]))[0]
+        self.vel = np.zeros(2)
 
     def predict(self) -> tuple[NDArray[np.float64], bool]:
         """The constant-velocity prediction ``pos + vel`` (canvas px), and whether the canvas
@@ -736,31 +811,110 @@ class UgvTracker:
         can_rgb, valid = self.warp(img, M)
         return CanvasView(frame_id, M, can_rgb, _grey(can_rgb), valid, (img.shape[1], img.shape[0]))
 
+    def remember(self, img: NDArray[np.uint8], M: NDArray[np.float64]) -> None:
+        """Keep the frame ``img`` (``M``: canvas <- frame px) for later backgrounds: only the
+        part that can reach the canvas before it leaves the history (the canvas's preimage
+        grown by two canvas sides on every side), area-averaged to the canvas's scale when that
+        is coarser (so that long histories of large frames stay small)."""
+        C = self.C
+        span = np.array([[-2 * C, -2 * C], [3 * C, -2 * C], [3 * C, 3 * C], [-2 * C, 3 * C]], dtype=np.float64)
+        pre = apply_homography(invert(M), span)
+        h, w = img.shape[:2]
+        x0, y0 = (int(np.clip(np.floor(v), 0, lim)) for v, lim in zip(pre.min(0), (w, h), strict=True))
+        x1, y1 = (int(np.clip(np.ceil(v), 0, lim)) for v, lim in zip(pre.max(0), (w, h), strict=True))
+        crop = img[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)]
+        T = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])  # frame <- crop
+        s = _local_scale(compose(M, T), self.centre)
+        if s < 0.75 and min(crop.shape[:2]) * 1.25 * s >= 2:
+            f = min(1.0, 1.25 * s)
+            crop = np.asarray(cv2.resize(crop, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+            T = compose(T, np.diag([1 / f, 1 / f, 1.0]))
+        self.history.append((np.ascontiguousarray(crop), compose(self.H_seed_from_cur, T)))
+
+    def lags(self) -> list[int]:
+        """The background's frame lags: ``background_lags``, stretched so that the shortest is
+        at least the frames the vehicle takes to move ``background_lengths`` of its size at
+        its current speed (a large or slow vehicle would otherwise stay in its own background),
+        at most ``max_background_lag``; unstretched while it stands."""
+        cfg = self.cfg
+        speed = float(np.linalg.norm(self.vel))
+        if speed < cfg.moving_canvas_px:  # standing (or not yet measured): nothing to stretch for
+            return sorted(cfg.background_lags)
+        stretch = max(1.0, cfg.background_lengths * self.size / speed / min(cfg.background_lags))
+        return sorted({min(int(round(lag * stretch)), cfg.max_background_lag) for lag in cfg.background_lags})
+
     def foreground(self, view: CanvasView) -> tuple[NDArray[np.bool_] | None, NDArray[np.uint8] | None]:
         """Motion-compensated change detection on ``view``: the background is the per-pixel
-        median of the earlier frames at ``background_lags`` warped onto this canvas; the
+        median of the earlier frames at :meth:`lags` warped onto this canvas (of those that
+        saw each pixel); the
         foreground is where ``view`` differs from it by more than ``fg_sigma`` robust noise
         sigmas and ``fg_min_level`` grey levels. Returns ((C, C) bool foreground, (C, C)
         grey background), None for either while there is too little history."""
         cfg = self.cfg
-        lagged = [self.history[-lag] for lag in cfg.background_lags if lag <= len(self.history)]
+        lags = [lag for lag in self.lags() if lag <= len(self.history)]
+        if len(lags) < 2:  # too little history for the stretched lags yet
+            lags = [lag for lag in cfg.background_lags if lag <= len(self.history)]
+        lagged = [self.history[-lag] for lag in lags]
         if len(lagged) < 2:
             return None, None
-        stack, vmask = [], view.valid.copy()
+        stack, seen = [], []
         for im, Hs in lagged:
             lag_can, v = self.warp(im, compose(self.A, Hs))
-            stack.append(lag_can.astype(np.int16))
-            vmask &= v
-        bg = np.median(np.stack(stack), axis=0)
+            stack.append(lag_can)
+            seen.append(v)
+        # each pixel's median over the lagged frames that saw it (the camera moves: old frames
+        # cover less of the canvas), kept where at least two did
+        st, sn = np.stack(stack), np.stack(seen)
+        cover = sn.sum(axis=0)
+        vmask = view.valid & (cover >= 2)
+        bg = np.median(st, axis=0).astype(np.float32)
+        part = vmask & (cover < len(stack))
+        if part.any():
+            bg[part] = np.nanmedian(np.where(sn[:, part][..., None], st[:, part].astype(np.float32), np.nan), axis=0)
         bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
-        diff = np.abs(view.rgb.astype(np.float32) - bg).max(axis=2)
+        cur = view.rgb.astype(np.float32)
+        diff = np.abs(cur - bg).max(axis=2)
         diff = cv2.GaussianBlur(diff.astype(np.float32), (3, 3), 0)
         vals = diff[vmask]
         if vals.size <= 100:
             return None, bg_grey
         noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
         fg = (diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & vmask
+        if cfg.shadow_chroma > 0:
+            fg &= ~self.cast_shadow(cur, bg.astype(np.float32))
+        self.fg_valid = vmask
         return cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0, bg_grey
+
+    def cast_shadow(self, cur: NDArray[np.float32], bg: NDArray[np.float32]) -> NDArray[np.bool_]:
+        """(C, C) where ``cur`` is the background in shadow: every channel darkened by a ratio
+        in ``shadow_ratio`` and the ratios within ``shadow_chroma`` of each other (a shadow
+        keeps the ground's colour; a vehicle replaces it). A vehicle's own shadow moves with
+        it; without this its blob's centre would sit between the two."""
+        lo, hi = self.cfg.shadow_ratio
+        ratio = cur / np.maximum(bg, 1.0)
+        r = cv2.blur(ratio, (3, 3))
+        spread = r.max(axis=2) - r.min(axis=2)
+        return np.asarray((r.min(axis=2) >= lo) & (r.max(axis=2) <= hi) & (spread <= self.cfg.shadow_chroma)
+                          & (bg.mean(axis=2) >= 24.0), dtype=bool)
+
+    def turned_seed(self) -> list[NDArray[np.float32]]:
+        """The seed's templates turned by the vehicle's heading change since the seed (the
+        direction of its velocity against the one it first moved in, to 5 degrees, and 10
+        degrees either side): they never drift, as the seed's do not, and they follow a turn of
+        any size, a U-turn included ([] while the heading is unknown or within 8 degrees)."""
+        cfg = self.cfg
+        if self.seed_dir is None or float(np.linalg.norm(self.vel)) < 1.5 * cfg.moving_canvas_px:
+            return []
+        d = math.degrees(math.atan2(float(self.vel[1]), float(self.vel[0])) - self.seed_dir)
+        d = (d + 180.0) % 360.0 - 180.0
+        if abs(d) <= 8.0:
+            return []
+        key = int(round(d / 5.0)) * 5
+        if key not in self.turned:
+            # image y points down: a clockwise turn on screen is a negative OpenCV angle
+            self.turned[key] = self.templates_at(self.seed_grey, self.centre, (-key - 10.0, -key + 0.0,
+                                                                                 -key + 10.0))[1:]
+        return self.turned[key]
 
     def evidence(self, view: CanvasView, pred: NDArray[np.float64], fg: NDArray[np.bool_] | None,
                  bg_grey: NDArray[np.uint8] | None) -> _Evidence:
@@ -768,17 +922,21 @@ class UgvTracker:
         ``gate_sizes`` vehicle sizes, growing ``gate_growth_px`` per lost frame up to
         ``max_gate_sizes``), whether the vehicle is moving, and the recent appearance level."""
         cfg, size = self.cfg, self.size
-        bank = [*self.seed_bank, *(t for ts in self.recent for t in ts)]
-        gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * self.lost_for, cfg.max_gate_sizes * size)
+        seed_bank = [*self.seed_bank, *self.turned_seed()]
+        bank = [*seed_bank, *(t for ts in self.recent for t in ts)]
+        n = self.lost_for
+        gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * n + cfg.gate_turn * float(np.linalg.norm(self.vel)) * n * n,
+                   cfg.max_gate_sizes * size)
         moving = float(np.linalg.norm(self.vel)) > cfg.moving_canvas_px and self.lost_for <= cfg.coast_frames
         level = float(np.median(self.levels)) if len(self.levels) >= 3 else 0.0
         prev_grey = None
         if len(self.history) >= 2:
             im, Hs = self.history[-2]
             prev_grey = _grey(self.warp(im, compose(self.A, Hs))[0])
-        return _Evidence(cfg, view.grey, view.valid, fg, bg_grey, bank, self.seed_bank, pred, gate, self.bw, self.bh,
+        return _Evidence(cfg, view.grey, view.valid, fg, bg_grey, bank, seed_bank, pred, gate, self.bw, self.bh,
                          moving=moving, lost_for=self.lost_for, level=level, prev_grey=prev_grey,
-                         vel=self.heading.copy())
+                         vel=self.heading.copy(), bg_valid=None if fg is None else self.fg_valid,
+                         last_ok=self.last_ok.copy())
 
     def candidates(self, ev: _Evidence, trk_ok: bool, trk_box: Any) -> list[_Candidate | None]:
         """Candidate positions: the appearance tracker's box (when it reports one, ``(x, y,
@@ -788,7 +946,10 @@ class UgvTracker:
         cands: list[_Candidate | None] = []
         if trk_ok and trk_box is not None:
             tx, ty, tw, th = (float(v) for v in trk_box)
-            cands.append(ev.candidate(np.array([tx + (tw - 1) / 2, ty + (th - 1) / 2]), "tracker"))
+            # refined by the template bank within a tenth of the vehicle's size (at least 2 px):
+            # on a large vehicle the tracker lags behind it
+            cands.append(ev.candidate(np.array([tx + (tw - 1) / 2, ty + (th - 1) / 2]), "tracker",
+                                      search=max(2, int(0.1 * ev.size))))
         for blob_xy in ev.blobs_near_prediction():
             cands.append(ev.candidate(blob_xy, "motion", search=3))
         cands.append(ev.candidate(ev.pred, "template", search=int(np.ceil(ev.gate))))
@@ -835,7 +996,14 @@ class UgvTracker:
         _, _, best, conf, _ = best_scored
         step = best.xy - self.pos
         if self.lost_for == 0:
-            self.vel = (1 - cfg.velocity_gain) * self.vel + cfg.velocity_gain * step
+            new_vel = (1 - cfg.velocity_gain) * self.vel + cfg.velocity_gain * step
+            if min(float(np.linalg.norm(new_vel)), float(np.linalg.norm(self.vel))) > cfg.moving_canvas_px:
+                turn = math.atan2(float(self.vel[0] * new_vel[1] - self.vel[1] * new_vel[0]),
+                                  float(np.dot(self.vel, new_vel)))
+                self.omega = (1 - cfg.velocity_gain) * self.omega + cfg.velocity_gain * turn
+            else:
+                self.omega = 0.0
+            self.vel = new_vel
             self.heading = (1 - cfg.velocity_gain) * self.heading + cfg.velocity_gain * step
         else:  # re-acquired: the heading is the mean motion since the last verified position, and so
             # is the velocity after a loss of several frames (the coasted one was a guess for that long)
@@ -854,6 +1022,9 @@ class UgvTracker:
         if best.source != "tracker" or reacquired or recentred:
             self.restart_tracker(view)
         self.levels.append(best.appearance)
+        if self.seed_dir is None and len(self.levels) >= 5 and not reacquired and \
+                float(np.linalg.norm(self.vel)) >= 1.5 * cfg.moving_canvas_px:
+            self.seed_dir = math.atan2(float(self.vel[1]), float(self.vel[0]))  # the seed's heading, nearly
         if self.bank_worthy(ev, best):
             ts = self.templates_at(view.grey, self.pos, cfg.bank_angles_deg)
             if ts:
@@ -874,11 +1045,15 @@ class UgvTracker:
                 and best.off_motion <= 0.5 * cfg.max_off_motion * self.size)))
 
     def coast(self, pred: NDArray[np.float64]) -> None:
-        """One more lost frame: the position coasts on the prediction; after ``coast_frames``
-        the velocity decays."""
+        """One more lost frame: the position coasts on the prediction, the velocity turning at
+        the turn rate ``omega`` it had; after ``coast_frames`` the velocity decays."""
         self.lost_for += 1
         if self.lost_for > self.cfg.coast_frames:
             self.vel *= 0.8
+            self.omega = 0.0
+        else:  # along the arc it was turning on (a constant turn rate)
+            c, s_ = math.cos(self.omega), math.sin(self.omega)
+            self.vel = np.array([c * self.vel[0] - s_ * self.vel[1], s_ * self.vel[0] + c * self.vel[1]])
         self.pos = pred
 
     def lose(self, view: CanvasView, pred: NDArray[np.float64], scored: list[Scored], meta: dict[str, Any],

@@ -60,10 +60,37 @@ class SimConfig:
     twin_meets: str = "middle"
     """Where the two pass: ``middle`` (half-way through the sequence) or ``crown`` (where the
     vehicle goes under the tree crown: the twin passes while it is hidden)."""
+    twin_mode: str = "oncoming"
+    """``oncoming`` (above), ``convoy`` (it follows in the same lane, ``twin_lag`` frames
+    behind: where the vehicle was then) or ``parked`` (it stands ``twin_offset`` lengths beside
+    the road where the vehicle passes at the meeting frame)."""
+    twin_lag: int = 30
+    stop_at: float | None = None
+    """Where the stop starts (share of the sequence; None: at random between 35 and 50 %)."""
+    stop_frames: int | None = None
+    """How long the vehicle stands still (None: a 14th of the sequence)."""
+    u_turn_at: float | None = None
+    """A 180-degree turn over ``u_turn_frames`` frames starting at this share of the sequence."""
+    u_turn_frames: int = 40
+    shadow_lengths: float = 3.5
+    """Radius of the canopy shadow (vehicle lengths): a large one is sun to shade for good."""
+    crown_lengths: float = 0.8
+    """Radius of the tree crown (vehicle lengths)."""
+    crown_side: float = 0.35
+    """How far the crown's centre sits beside the path (vehicle lengths; 0: right over it)."""
+    own_shadow: bool = False
+    """The vehicles cast a shadow on the ground (their outline, darkened by 0.45, 0.3 lengths
+    towards the sun)."""
 
     def __post_init__(self) -> None:
         if self.twin_meets not in ("middle", "crown"):
             raise ValueError(f"twin_meets must be 'middle' or 'crown', got {self.twin_meets!r}")
+        if self.twin_mode not in ("oncoming", "convoy", "parked"):
+            raise ValueError(f"twin_mode must be 'oncoming', 'convoy' or 'parked', got {self.twin_mode!r}")
+        stop = self.stop_frames if self.stop_frames is not None else max(self.n_frames // 14, 1)
+        if self.twin and self.twin_mode == "convoy" and self.twin_lag <= stop:
+            raise ValueError(f"twin_lag ({self.twin_lag}) must exceed the stop ({stop} frames), or the "
+                             "follower drives into the vehicle")
 
 
 @dataclass(frozen=True)
@@ -202,7 +229,8 @@ def _zoom_and_roll(cfg: SimConfig, rng: np.random.Generator
 
 def _drive(cfg: SimConfig, photo_wh: tuple[int, int], rng: np.random.Generator) -> _Track:
     """The vehicle: a curvy path on the ground at ``speed_px`` (+-30 %) per frame, with a stop
-    of N/14 frames between 35 % and 50 % of the sequence, kept inside a safe rectangle (the
+    of N/14 frames between 35 % and 50 % of the sequence (``stop_at``, ``stop_frames``), an
+    optional 180-degree turn (``u_turn_at``), kept inside a safe rectangle (the
     camera's half diagonal from the photo's border; the middle 40 % of a photo too small for
     that) by steering back towards its middle whenever the point 6 lengths ahead leaves it."""
     N, W, Hh = cfg.n_frames, cfg.width, cfg.height
@@ -218,7 +246,11 @@ def _drive(cfg: SimConfig, photo_wh: tuple[int, int], rng: np.random.Generator) 
                    rng.uniform(lo[1] + 0.3 * (hi[1] - lo[1]), hi[1] - 0.3 * (hi[1] - lo[1]))])
     heading = rng.uniform(-np.pi, np.pi)
     stop0 = int(rng.integers(int(0.35 * N), max(int(0.5 * N), int(0.35 * N) + 1)))
-    stop = range(stop0, stop0 + max(N // 14, 1))
+    if cfg.stop_at is not None:
+        stop0 = int(cfg.stop_at * N)
+    stop = range(stop0, stop0 + (cfg.stop_frames if cfg.stop_frames is not None else max(N // 14, 1)))
+    u_turn = range(0) if cfg.u_turn_at is None else range(int(cfg.u_turn_at * N),
+                                                          int(cfg.u_turn_at * N) + cfg.u_turn_frames)
     w1, w2, p1, p2 = rng.uniform(0.02, 0.05), rng.uniform(0.06, 0.1), rng.uniform(0, 6), rng.uniform(0, 6)
     pos = np.zeros((N, 2))
     head = np.zeros(N)
@@ -226,8 +258,10 @@ def _drive(cfg: SimConfig, photo_wh: tuple[int, int], rng: np.random.Generator) 
         pos[i], head[i] = xy, heading
         v = 0.0 if i in stop else speed_g * (1 + 0.3 * np.sin(0.05 * i + p1))
         turn = 0.045 * np.sin(w1 * i + p1) + 0.03 * np.sin(w2 * i + p2)
+        if i in u_turn:
+            turn = np.pi / len(u_turn)
         ahead = xy + 6 * length_g * np.array([np.cos(heading), np.sin(heading)])
-        if np.any(ahead < lo) or np.any(ahead > hi):  # steer back towards the middle
+        if i not in u_turn and (np.any(ahead < lo) or np.any(ahead > hi)):  # steer back towards the middle
             to_mid = np.arctan2(*(0.5 * (lo + hi) - xy)[::-1])
             turn += 0.08 * np.sign(np.sin(to_mid - heading))
         heading += turn
@@ -235,15 +269,26 @@ def _drive(cfg: SimConfig, photo_wh: tuple[int, int], rng: np.random.Generator) 
     return _Track(pos, head, stop, length_g)
 
 
-def _twin(track: _Track, offset: float, meet: int) -> tuple[_Track, NDArray[np.bool_]]:
-    """The same road driven backwards, ``offset`` lengths to the side (the other lane): at
-    frame i the twin is where the vehicle is at frame 2 meet - i, turned round (they pass at
-    frame ``meet``); and the frames it is on the road (before and after, it is beyond it)."""
+def _twin(track: _Track, cfg: SimConfig, meet: int) -> tuple[_Track, NDArray[np.bool_]]:
+    """The look-alike's drive (``twin_mode``) and the frames it is in the scene.
+
+    ``oncoming``: the same road driven backwards, ``twin_offset`` lengths to the side (the
+    other lane): at frame i the twin is where the vehicle is at frame 2 meet - i, turned round
+    (they pass at frame ``meet``; before and after, it is beyond the road). ``convoy``: where
+    the vehicle was ``twin_lag`` frames before (from then on). ``parked``: standing
+    ``twin_offset`` lengths beside where the vehicle is at frame ``meet``, all along."""
     n = len(track.pos)
-    src = 2 * meet - np.arange(n)
+    i = np.arange(n)
+    offset = cfg.twin_offset
+    if cfg.twin_mode == "oncoming":
+        src, turn = 2 * meet - i, np.pi
+    elif cfg.twin_mode == "convoy":
+        src, turn, offset = i - cfg.twin_lag, 0.0, 0.0
+    else:
+        src, turn = np.full(n, meet), 0.0
     on = (src >= 0) & (src < n)
     src = np.clip(src, 0, n - 1)
-    pos, head = track.pos[src], track.heading[src] + np.pi
+    pos, head = track.pos[src], track.heading[src] + turn
     side = np.column_stack([-np.sin(head), np.cos(head)]) * offset * track.length
     return _Track(pos + side, head, range(0), track.length), on
 
@@ -290,9 +335,9 @@ def _body_colour(rng: np.random.Generator) -> tuple[int, int, int]:
 
 def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
                    rng: np.random.Generator) -> tuple[list[_Layer], int | None]:
-    """Ground layers on the path: a canopy shadow (darkening by 0.55, 3.5 lengths across)
-    where the vehicle is at 15-30 % of the sequence, a tree crown (0.8 lengths, the photo's
-    grain tinted green) beside its path at 60-80 %, as enabled by ``shadow`` / ``occlusion``;
+    """Ground layers on the path: a canopy shadow (darkening by 0.55, ``shadow_lengths``
+    across) where the vehicle is at 15-30 % of the sequence, a tree crown (``crown_lengths``,
+    the photo's grain tinted green) beside its path at 60-80 %, as enabled by ``shadow`` / ``occlusion``;
     and the frame the vehicle passes the crown (None: no crown)."""
     N = cfg.n_frames
     ph, pw = photo.shape[:2]
@@ -301,7 +346,7 @@ def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
     crown = None
     if cfg.shadow:
         k = int(rng.integers(int(0.15 * N), int(0.3 * N)))
-        r = 3.5 * length_g
+        r = cfg.shadow_lengths * length_g
         poly = _blob(rng, r) + r * 1.4
         m = np.zeros((int(r * 2.8), int(r * 2.8)), np.float32)
         cv2.fillPoly(m, [np.round(poly).astype(np.int32)], 0.55)
@@ -309,8 +354,8 @@ def _ground_layers(cfg: SimConfig, photo: NDArray[np.uint8], track: _Track,
         layers.append(("darken", m, track.pos[k] - r * 1.4))
     if cfg.occlusion:
         k = crown = int(rng.integers(int(0.6 * N), int(0.8 * N)))
-        r = 0.8 * length_g
-        side = np.array([-np.sin(track.heading[k]), np.cos(track.heading[k])]) * 0.35 * length_g
+        r = cfg.crown_lengths * length_g
+        side = np.array([-np.sin(track.heading[k]), np.cos(track.heading[k])]) * cfg.crown_side * length_g
         size = int(r * 3)
         ys, xs = rng.integers(0, ph - size), rng.integers(0, pw - size)
         tex = photo[ys:ys + size, xs:xs + size].astype(np.float32)
@@ -378,6 +423,23 @@ def _apply_layers(frame: NDArray[np.float32], layers: list[_Layer], vmask: NDArr
     return shad, occl
 
 
+_SUN = np.array([0.3, 0.12])
+"""Where the vehicles' shadows fall, in vehicle lengths on the ground (``own_shadow``)."""
+
+
+def _cast_shadow(frame: NDArray[np.float32], poly_px: NDArray[np.float64]) -> None:
+    """Darken ``frame`` in place by 0.45 inside ``poly_px`` (frame px), with a soft edge."""
+    Hh, W = frame.shape[:2]
+    x0, y0 = np.maximum(np.floor(poly_px.min(0)).astype(int) - 3, 0)
+    x1, y1 = np.minimum(np.ceil(poly_px.max(0)).astype(int) + 4, [W, Hh])
+    if x1 <= x0 or y1 <= y0:
+        return
+    m = np.zeros((y1 - y0, x1 - x0), np.float32)
+    cv2.fillPoly(m, [np.round((poly_px - [x0, y0]) * 16).astype(np.int32)], 0.45, lineType=cv2.LINE_AA, shift=4)
+    m = np.asarray(cv2.GaussianBlur(m, (0, 0), 0.8), dtype=np.float32)
+    frame[y0:y1, x0:x1] *= (1 - m)[..., None]
+
+
 def _motion_blur(frame: NDArray[np.float32], d: NDArray[np.float64]) -> NDArray[np.float32] | None:
     """``frame`` smeared along the image motion ``d`` (photo px at the frame's scale, since
     the previous frame) over 60 % of the frame interval; None when that is under 1.5 px."""
@@ -427,7 +489,7 @@ def render_sequence(photo: NDArray[np.uint8], config: SimConfig | None = None) -
     parts = _vehicle_parts(track.length)
     parts[0] = (parts[0][0], body)
     meet = crown if cfg.twin_meets == "crown" and crown is not None else (N - 1) // 2
-    twin, twin_on = _twin(track, cfg.twin_offset, meet) if cfg.twin else (None, np.zeros(N, bool))
+    twin, twin_on = _twin(track, cfg, meet) if cfg.twin else (None, np.zeros(N, bool))
     twin_rng = np.random.default_rng([cfg.seed, 1])  # its own stream: the rest is drawn as without it
     twin_boxes = np.full((N, 4), np.nan) if twin is not None else None
     jpeg: list[bytes] = []
@@ -442,6 +504,11 @@ def render_sequence(photo: NDArray[np.uint8], config: SimConfig | None = None) -
                                     borderMode=cv2.BORDER_REFLECT).astype(np.float32)
         polys = [(apply_homography(Hinv, _to_ground(p, track.pos[i], track.heading[i])), col)
                  for p, col in parts]
+        if cfg.own_shadow:
+            for t, here in ((track, True), (twin, twin is not None and twin_on[i])):
+                if t is not None and here:
+                    _cast_shadow(frame, apply_homography(Hinv, _to_ground(
+                        _outline(t.length), t.pos[i] + _SUN * t.length, t.heading[i])))
         if twin is not None and twin_boxes is not None and twin_on[i]:
             twin_polys = [(apply_homography(Hinv, _to_ground(p, twin.pos[i], twin.heading[i])), col)
                           for p, col in parts]

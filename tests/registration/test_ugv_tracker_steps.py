@@ -195,7 +195,8 @@ def test_evidence_gate_motion_and_level() -> None:
     tr.levels.extend([0.9, 0.7, 0.8])
     tr.recent.appendleft(tr.seed_bank[:3])
     ev = tr.evidence(view, tr.centre, None, None)
-    assert ev.gate == 56.0 and ev.moving and ev.level == pytest.approx(0.8)  # 36 + 2 px per lost frame
+    # 36 + 2 px per lost frame + 0.04 x the speed (1 px) x the lost frames squared
+    assert ev.gate == 60.0 and ev.moving and ev.level == pytest.approx(0.8)
     assert len(ev.bank) == len(tr.seed_bank) + 3
     tr.lost_for = 40
     ev = tr.evidence(view, tr.centre, None, None)
@@ -228,6 +229,49 @@ def test_candidates_and_rank_put_the_verified_vehicle_first() -> None:
     (rejected,) = [s for s in far if s[2].source == "tracker"]
     assert rejected[0] == 0.0 and "canvas px from the prediction (gate 36)" in rejected[4]
     assert tr.rank(ev, [None, None]) == []
+
+
+def test_a_candidate_at_the_frame_edge_needs_most_of_its_box_in_the_frame() -> None:
+    tr, _ = _started()
+    view, ev, truth = _next_frame(tr)
+    x, y, w, h = tr.box_at(truth)
+    ev.valid = ev.valid.copy()
+    ev.valid[:, x + w - 2:] = False  # the frame ends 2 px before the box's right side (92 % in)
+    near = ev.candidate(truth, "template", search=10)
+    assert near is not None and near.appearance > 0.9 and np.allclose(near.xy, truth, atol=0.5)
+    ev.valid[:, x + w - 5:] = False  # 79 % in: not there; the search may only end 2 px further in
+    assert ev.candidate(truth, "template", search=0) is None
+    inner = ev.candidate(truth, "template", search=10)
+    assert inner is not None and inner.xy[0] <= truth[0] - 2 and inner.appearance < near.appearance
+
+
+def test_a_cast_shadow_is_not_foreground() -> None:
+    """The ground darkened by a shadow keeps its colour; the vehicle replaces it."""
+    tr, _ = _started()
+    rng = np.random.default_rng(0)
+    bg = rng.uniform(60, 200, (256, 256, 3)).astype(np.float32)
+    cur = bg.copy()
+    cur[20:60, 20:60] *= 0.55  # in shadow
+    cur[100:140, 100:140] = (150, 40, 30)  # a rust-red body
+    cur[180:220, 180:220] *= np.array([0.5, 0.8, 0.9], np.float32)  # darker and of another colour
+    shadow = tr.cast_shadow(cur, bg)
+    assert shadow[22:58, 22:58].mean() > 0.95
+    assert shadow[100:140, 100:140].mean() < 0.05 and shadow[182:218, 182:218].mean() < 0.05
+
+
+def test_the_seed_templates_turn_with_the_heading() -> None:
+    """The vehicle first moved along +x and now moves along +y: a quarter turn clockwise on
+    screen (image y points down), and the turned seed templates are the seed's canvas turned so."""
+    tr, _ = _started()
+    assert tr.turned_seed() == []  # the heading is not known yet
+    tr.seed_dir, tr.vel = 0.0, np.array([0.0, 3.0])
+    turned = tr.turned_seed()
+    assert len(turned) == 3 and sorted(tr.turned) == [90]
+    quarter = cv2.rotate(tr.seed_grey, cv2.ROTATE_90_CLOCKWISE)  # exact about the canvas centre
+    x, y, w, h = tr.box_at(tr.centre)
+    np.testing.assert_allclose(turned[1], quarter[y:y + h, x:x + w].astype(np.float32), atol=1.0)
+    tr.vel = np.array([3.0, 0.2])  # 4 degrees off the first heading: the seed's own bank will do
+    assert tr.turned_seed() == []
 
 
 def test_accept_moves_smooths_the_velocity_and_grows_the_bank() -> None:

@@ -30,6 +30,7 @@ from synthetic.ugv_sim import (
     _draw_vehicle,
     _drive,
     _motion_blur,
+    _twin,
     _zoom_and_roll,
     render_sequence,
 )
@@ -318,3 +319,40 @@ def test_render_sequence_events_match_its_ground_truth() -> None:
     assert seq.events["shadow"] == [int(i) for i in np.flatnonzero(seq.shadowed > 0.3)]
     assert seq.events["occluded"] == [int(i) for i in np.flatnonzero(seq.occluded > 0.2)]
     assert np.all((seq.shadowed >= 0) & (seq.shadowed <= 1))
+
+
+def test_a_u_turn_a_long_stop_and_the_look_alikes_drive_as_configured() -> None:
+    cfg = SimConfig(width=320, height=240, n_frames=120, seed=4, u_turn_at=0.2, u_turn_frames=30, stop_at=0.6,
+                    stop_frames=30)
+    rng = np.random.default_rng(0)
+    _zoom_and_roll(cfg, rng)
+    track = _drive(cfg, (1100, 700), rng)
+    assert track.stop == range(72, 102)
+    assert track.heading[24 + 30] - track.heading[24] == pytest.approx(np.pi)  # turned round in 30 frames
+    convoy, on = _twin(track, SimConfig(n_frames=120, twin=True, twin_mode="convoy", twin_lag=35,
+                                        stop_frames=30), meet=59)
+    assert not on[:35].any() and on[35:].all()
+    np.testing.assert_allclose(convoy.pos[50], track.pos[15])  # where the vehicle was 35 frames before
+    parked, on = _twin(track, SimConfig(n_frames=120, twin=True, twin_mode="parked", twin_offset=1.5), meet=40)
+    assert on.all() and np.ptp(parked.pos, axis=0).max() == 0.0  # it never moves
+    assert np.linalg.norm(parked.pos[0] - track.pos[40]) == pytest.approx(1.5 * track.length)
+    with pytest.raises(ValueError, match="twin_lag"):
+        SimConfig(n_frames=120, twin=True, twin_mode="convoy", twin_lag=20, stop_frames=30)
+
+
+def test_the_vehicle_casts_its_shadow_beside_it() -> None:
+    rng = np.random.default_rng(0)
+    photo = np.asarray(cv2.GaussianBlur(rng.integers(90, 200, (500, 700, 3)).astype(np.uint8), (0, 0), 2.0),
+                       np.uint8)
+    common = {"width": 200, "height": 150, "n_frames": 20, "seed": 1, "vehicle_px": 30.0, "blur": False,
+              "noise": 0.0, "shadow": False, "occlusion": False}
+    lit = render_sequence(photo, SimConfig(**common))  # type: ignore[arg-type]
+    shaded = render_sequence(photo, SimConfig(**common, own_shadow=True))  # type: ignore[arg-type]
+    np.testing.assert_array_equal(lit.boxes_px, shaded.boxes_px)
+    a, b = lit.load("f0000").astype(float), shaded.load("f0000").astype(float)
+    darker = (a - b).mean(axis=2) > 20
+    x0, y0, x1, y1 = lit.boxes_px[0]
+    ys, xs = np.nonzero(darker)
+    assert darker.sum() > 0.1 * (x1 - x0) * (y1 - y0)  # a shadow of a good part of the vehicle's size
+    inside = (xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)
+    assert inside.mean() < 0.6  # mostly beside the vehicle, not on it
