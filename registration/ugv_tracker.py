@@ -159,6 +159,9 @@ class UgvTrackerConfig:
     max_off_motion: float = 0.3
     """A moving vehicle's position may be at most this many vehicle sizes from the centre of
     the foreground around it (a tracker sliding off the vehicle leaves its blob)."""
+    window_off_motion_px: float = 40.0
+    """Vehicles drawn larger than this on the canvas are centred on the foreground around them,
+    not on their whole blob (see ``_Evidence.off_motion``)."""
     moving_canvas_px: float = 0.6
     """Predicted speed (canvas px / frame) above which motion evidence is expected."""
     bank_size: int = 10
@@ -379,13 +382,25 @@ class _Evidence:
         return bool(sub.size == w * h and sub.mean() >= 0.9)
 
     def off_motion(self, xy: NDArray[np.float64]) -> float | None:
-        """Distance (canvas px) from ``xy`` to the centre of the foreground around it: in its
-        box grown by a quarter on every side (None: too little foreground there for a verdict,
-        or so much that it is merged with something else). The window, not the whole blob: a
-        large or slow vehicle's blob also holds the trail it leaves in the background."""
+        """Distance (canvas px) from ``xy`` to the centre of the moving vehicle: of the
+        vehicle-sized foreground blob that covers most of its box, or -- for a vehicle drawn
+        larger than ``window_off_motion_px`` on the canvas -- of the foreground in its box
+        grown by a quarter on every side (None: no such blob, too little foreground, or so much
+        that it is merged with something else). A large vehicle moves less than its size
+        between the background's frames, so its blob also holds the trail it leaves there; a
+        small one's blob is itself, and its centre is the sharper test."""
         if self.fg is None or not self.seen(xy):
             return None
         x, y, w, h = _box_at(xy, self.bw, self.bh)
+        if self.size <= self.cfg.window_off_motion_px:
+            sub = self.lab[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
+            ids, counts = np.unique(sub[sub > 0], return_counts=True)
+            if not ids.size or counts.max() < 0.15 * w * h:
+                return None
+            b = int(ids[np.argmax(counts)])
+            if not 0.25 * w * h <= self.stats[b, cv2.CC_STAT_AREA] <= 2.5 * w * h:
+                return None  # merged with something else, or a fragment: no verdict
+            return float(np.linalg.norm(self.cents[b] - xy))
         mx, my = w // 4, h // 4
         xa, ya = max(x - mx, 0), max(y - my, 0)
         sub = self.fg[ya:max(y + h + my, 0), xa:max(x + w + mx, 0)]
