@@ -403,11 +403,11 @@ class _Evidence:
             return float(np.linalg.norm(self.cents[b] - xy))
         mx, my = w // 4, h // 4
         xa, ya = max(x - mx, 0), max(y - my, 0)
-        sub = self.fg[ya:max(y + h + my, 0), xa:max(x + w + mx, 0)]
-        n = int(sub.sum())
-        if n < 0.15 * w * h or n > 0.85 * sub.size:
+        win = self.fg[ya:max(y + h + my, 0), xa:max(x + w + mx, 0)]
+        n = int(win.sum())
+        if n < 0.15 * w * h or n > 0.85 * win.size:
             return None
-        ys, xs = np.nonzero(sub)
+        ys, xs = np.nonzero(win)
         return float(np.linalg.norm(np.array([xa + xs.mean(), ya + ys.mean()]) - xy))
 
     def candidate(self, xy: NDArray[np.float64], source: str, search: int = 2) -> _Candidate | None:
