@@ -315,6 +315,20 @@ def _local_scale(M: NDArray[np.float64], at: NDArray[np.float64]) -> float:
     return 1.0 / math.sqrt(max(det, 1e-12))
 
 
+def _area_averaged(img: NDArray[np.uint8], M: NDArray[np.float64], at: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+    """``img`` area-averaged to about the scale ``M`` (canvas <- image) samples it at ``at``,
+    when that shrinks it below 0.75 (OpenCV's warps sample, they do not average), and the
+    (3, 3) image px <- result px; unchanged (identity) otherwise, or when the result would be
+    under 2 px."""
+    s = _local_scale(M, at)
+    if s >= 0.75 or min(img.shape[:2]) * 1.25 * s < 2:
+        return img, np.eye(3)
+    f = min(1.0, 1.25 * s)
+    out = np.asarray(cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    return out, np.diag([1 / f, 1 / f, 1.0])
+
+
 def _box_at(xy: NDArray[np.float64], bw: int, bh: int) -> tuple[int, int, int, int]:
     """Integer ``(x, y, w, h)`` of a ``bw`` x ``bh`` box centred on ``xy`` (canvas px)."""
     return int(round(xy[0] - (bw - 1) / 2)), int(round(xy[1] - (bh - 1) / 2)), bw, bh
@@ -631,11 +645,8 @@ class UgvTracker:
         descended since the seed) the image is first area-averaged to about the canvas scale (OpenCV's warps sample, they do not
         average), so that fine texture does not alias."""
         C = self.C
-        s = _local_scale(M, self.centre)
-        if s < 0.75 and min(img.shape[:2]) * 1.25 * s >= 2:
-            f = min(1.0, 1.25 * s)
-            img = np.asarray(cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
-            M = compose(M, np.diag([1 / f, 1 / f, 1.0]))
+        img, S = _area_averaged(img, M, self.centre)
+        M = compose(M, S)
         can = cv2.warpPerspective(img, M, (C, C), flags=cv2.INTER_LINEAR, borderValue=(0, 0, 0))
         valid = cv2.warpPerspective(np.full(img.shape[:2], 255, np.uint8), M, (C, C), flags=cv2.INTER_NEAREST)
         return np.asarray(can, dtype=np.uint8), valid > 0
@@ -839,11 +850,8 @@ class UgvTracker:
         x1, y1 = (int(np.clip(np.ceil(v), 0, lim)) for v, lim in zip(pre.max(0), (w, h), strict=True))
         crop = img[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)]
         T = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])  # frame <- crop
-        s = _local_scale(compose(M, T), self.centre)
-        if s < 0.75 and min(crop.shape[:2]) * 1.25 * s >= 2:
-            f = min(1.0, 1.25 * s)
-            crop = np.asarray(cv2.resize(crop, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
-            T = compose(T, np.diag([1 / f, 1 / f, 1.0]))
+        crop, S = _area_averaged(crop, compose(M, T), self.centre)
+        T = compose(T, S)  # frame <- the kept (possibly shrunk) crop
         self.history.append((np.ascontiguousarray(crop), compose(self.H_seed_from_cur, T)))
 
     def lags(self) -> list[int]:
