@@ -25,6 +25,7 @@ widens until a candidate verifies again, when the tracker is re-initialised ther
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
@@ -132,19 +133,19 @@ class UgvTrackerConfig:
     """The canvas is re-centred (and the tracker re-initialised) when the vehicle is this
     fraction of the canvas side away from its centre."""
     background_lags: tuple[int, ...] = (4, 7, 10, 14, 18)
+    """Earlier frames (lags) whose per-pixel median on the canvas is the background."""
     background_lengths: float = 1.0
     """The shortest lag is stretched until the vehicle moves this many of its sizes in it ..."""
     max_background_lag: int = 60
     """... up to this many frames (the history kept)."""
-    """Earlier frames (lags) whose per-pixel median on the canvas is the background."""
     fg_sigma: float = 4.0
     """Foreground: difference above this many robust noise sigmas ..."""
     fg_min_level: float = 14.0
+    """... and above this many grey levels (0-255, the largest channel difference)."""
     shadow_ratio: tuple[float, float] = (0.3, 0.92)
     """Foreground that is the background darkened by a ratio in this range in every channel ..."""
     shadow_chroma: float = 0.1
     """... with the channels' ratios this close is a shadow, not the vehicle (0: no shadow test)."""
-    """... and above this many grey levels (0-255, the largest channel difference)."""
     min_appearance: float = 0.55
     """A candidate needs this NCC with the template bank to be reported ok."""
     strong_appearance: float = 0.8
@@ -213,6 +214,16 @@ class UgvTrackerConfig:
     ambiguity_margin: float = 0.1
     """Two verified candidates more than a vehicle size apart, within this confidence of each
     other and as near the prediction: the frame is ``lost`` with reason ``ambiguous``."""
+    others_within_sizes: float = 6.0
+    """Identity by following the others: while the vehicle is verified, every other moving
+    object within this many vehicle sizes of it that looks like it (a look-alike) is followed
+    from frame to frame by its own template; once it has moved a vehicle size, a candidate on
+    it is that other vehicle, never the UGV (0: no such following) ..."""
+    others_apart_sizes: float = 1.5
+    """... objects nearer the vehicle than this many sizes are not started as others (they may
+    be the vehicle's own trail or a fragment of it) ..."""
+    others_unseen_frames: int = 20
+    """... and an other whose template is not found for this many frames is forgotten."""
 
     def __post_init__(self) -> None:
         if self.lost_search not in ("centre", "prediction"):
@@ -234,6 +245,9 @@ class UgvTrackerConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{key} must be a positive number, got {v!r}.", key=key,
                                   fix="give the UGV's limit in SI units (m/s, m/s², deg/s, m)")
+        if not (self.others_within_sizes >= 0 and self.others_apart_sizes > 0 and self.others_unseen_frames >= 0):
+            raise ConfigError("need others_within_sizes >= 0 (0: off), others_apart_sizes > 0 and "
+                              "others_unseen_frames >= 0.", key="others_within_sizes")
         if not (self.position_noise_px >= 0 and self.position_noise_sizes >= 0):
             raise ConfigError("position_noise_px and position_noise_sizes must be >= 0.", key="position_noise_px")
 
@@ -559,6 +573,23 @@ class CanvasView:
 
 
 #: tie-break bonus of each source: the tracker and moving blobs carry the most evidence
+@dataclass
+class _Other:
+    """Another vehicle-like moving object near the UGV, followed by its own template (canvas px)."""
+
+    pos: NDArray[np.float64]
+    template: NDArray[np.float32]
+    since: str  # the frame it was first seen in
+    vel: NDArray[np.float64] = dataclasses.field(default_factory=lambda: np.zeros(2))
+    start: NDArray[np.float64] = dataclasses.field(default_factory=lambda: np.zeros(2))
+    unseen: int = 0  # frames since its template was last found
+
+    @property
+    def moved(self) -> float:
+        """Canvas px between where it was first seen and where it is."""
+        return float(np.linalg.norm(self.pos - self.start))
+
+
 _SOURCE_BONUS = {"tracker": 0.03, "motion": 0.02, "template": 0.0, "prediction": -0.05}
 
 #: a scored candidate: (1.0 verified / 0.0 rejected, confidence + source bonus, candidate,
@@ -630,6 +661,7 @@ class UgvTracker:
             maxlen=max(cfg.max_background_lag, max(cfg.background_lags)) + 1)
         self.trk: AppearanceTracker | None = None
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
+        self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -737,6 +769,7 @@ class UgvTracker:
         self.lost_for = 0
         self.levels.clear()
         self.history.clear()
+        self.others = []
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -753,6 +786,98 @@ class UgvTracker:
     def seed_xy(self, xy_can: NDArray[np.float64]) -> NDArray[np.float64]:
         """(2,) seed-frame px of the canvas point ``xy_can`` (the canvas is ``A`` of them)."""
         return apply_homography(invert(self.A), np.asarray(xy_can, dtype=np.float64)[None])[0]
+
+    def follow_others(self, ev: _Evidence) -> None:
+        """Move every other vehicle (:attr:`others`) to where its own template matches best
+        (NCC at least ``min_appearance``) within half a vehicle size plus its speed of its
+        constant-velocity prediction, unless that is nearer the UGV's prediction (the UGV keeps
+        a doubtful match); its velocity is smoothed and kept to a vehicle's pace (a third of a
+        size a frame). An other not found coasts, slowing, and is forgotten after
+        ``others_unseen_frames`` or when it leaves the canvas.
+
+        Written here because the trackers we use follow one target: this is the multi-object
+        part of identity (a look-alike that has been followed is not taken for the UGV when
+        it comes to where the UGV was)."""
+        kept: list[_Other] = []
+        for o in self.others:
+            guess = o.pos + o.vel
+            reach = int(np.ceil(0.5 * ev.size + float(np.linalg.norm(o.vel))))
+            found = None
+            x, y, w, h = _box_at(guess, ev.bw, ev.bh)
+            xa, ya = max(x - reach, 0), max(y - reach, 0)
+            win = ev.grey[ya:min(y + h + reach, self.C), xa:min(x + w + reach, self.C)].astype(np.float32)
+            app, where = _ncc_best(win, [o.template])
+            if app >= self.cfg.min_appearance:
+                at = np.array([xa + where[0], ya + where[1]])
+                if float(np.linalg.norm(at - ev.pred)) >= float(np.linalg.norm(at - guess)):
+                    found = at
+            if found is not None:
+                v = 0.6 * o.vel + 0.4 * (found - o.pos)
+                o.vel = v * min(1.0, 0.33 * ev.size / max(float(np.linalg.norm(v)), 1e-9))
+                o.pos, o.unseen = found, 0
+                fx, fy, fw, fh = _box_at(found, ev.bw, ev.bh)
+                if fx >= 0 and fy >= 0 and fx + fw <= self.C and fy + fh <= self.C and app >= self.cfg.bank_update:
+                    o.template = ev.grey[fy:fy + fh, fx:fx + fw].astype(np.float32)
+            else:
+                o.pos, o.vel, o.unseen = guess, 0.8 * o.vel, o.unseen + 1
+            if o.unseen <= self.cfg.others_unseen_frames and bool(np.all((o.pos >= 0) & (o.pos < self.C))):
+                kept.append(o)
+        self.others = kept
+
+    def others_gate(self, ev: _Evidence, scored: list[Scored]) -> list[Scored]:
+        """``scored`` with every verified candidate within three quarters of a vehicle size
+        of a followed other (its template may have settled off its centre) that has moved at least a vehicle size since it was first seen (and was found in
+        the last 5 frames) rejected (it is that vehicle), sorted again. While the UGV is tracked and such an other is within half
+        a size of its prediction too, position cannot tell them apart and continuity decides."""
+        movers = [o for o in self.others if o.moved >= ev.size and o.unseen <= 5]
+        if not movers:
+            return scored
+        out: list[Scored] = []
+        for verified, rank_conf, cand, conf, why in scored:
+            if verified == 1.0:
+                for o in movers:
+                    if float(np.linalg.norm(cand.xy - o.pos)) > 0.75 * ev.size or (
+                            self.lost_for == 0 and float(np.linalg.norm(o.pos - ev.pred)) <= 0.5 * ev.size):
+                        continue
+                    verified, why = 0.0, (f"{cand.source} is on another vehicle, followed since frame {o.since} "
+                                          f"({float(np.linalg.norm(o.pos - ev.pred)):.0f} canvas px from the "
+                                          "prediction)")
+                    break
+            out.append((verified, rank_conf, cand, conf, why))
+        out.sort(key=lambda s: (s[0], s[1]), reverse=True)
+        return out
+
+    def spawn_others(self, ev: _Evidence, frame_id: str) -> None:
+        """After a verified frame: forget the others now on the UGV (within half a size), and
+        start following every moving blob between ``others_apart_sizes`` and
+        ``others_within_sizes`` sizes of it that looks like the UGV (bank NCC at least
+        ``strong_appearance`` near it: a look-alike, not a patch of ground) and that no other
+        holds."""
+        cfg = self.cfg
+        if cfg.others_within_sizes <= 0 or ev.fg is None:
+            return
+        size, area = ev.size, ev.bw * ev.bh
+        self.others = [o for o in self.others if float(np.linalg.norm(o.pos - self.pos)) > 0.5 * size]
+        for i in range(1, ev.n_blobs):
+            if not 0.2 * area <= ev.stats[i, cv2.CC_STAT_AREA] <= 3 * area:
+                continue
+            b = np.asarray(ev.cents[i], dtype=np.float64)
+            d = float(np.linalg.norm(b - self.pos))
+            if not cfg.others_apart_sizes * size < d <= cfg.others_within_sizes * size or \
+                    any(float(np.linalg.norm(b - o.pos)) <= size for o in self.others):
+                continue
+            x, y, w, h = _box_at(b, ev.bw, ev.bh)
+            m = int(np.ceil(0.25 * size))
+            if x - m < 0 or y - m < 0 or x + w + m > self.C or y + h + m > self.C:
+                continue
+            app, where = _ncc_best(ev.grey[y - m:y + h + m, x - m:x + w + m].astype(np.float32), ev.bank)
+            if app < cfg.strong_appearance:
+                continue
+            at = np.array([x - m + where[0], y - m + where[1]])
+            x, y, w, h = _box_at(at, ev.bw, ev.bh)
+            if x < 0 or y < 0 or x + w > self.C or y + h > self.C:
+                continue
+            self.others.append(_Other(at, ev.grey[y:y + h, x:x + w].astype(np.float32), frame_id, start=at.copy()))
 
     def physics_gate(self, scored: list[Scored]) -> list[Scored]:
         """``scored`` with every verified candidate whose move since the last verified
@@ -793,8 +918,10 @@ class UgvTracker:
         else:
             trk_ok, trk_box = self.trk.update(view.rgb)
         ev = self.evidence(view, pred, fg, bg_grey)
-        scored = self.physics_gate(self.rank(ev, self.candidates(ev, trk_ok, trk_box)))
-        meta: dict[str, Any] = {"gate_canvas_px": round(ev.gate, 1), "lost_for": self.lost_for}
+        self.follow_others(ev)
+        scored = self.others_gate(ev, self.physics_gate(self.rank(ev, self.candidates(ev, trk_ok, trk_box))))
+        meta: dict[str, Any] = {"gate_canvas_px": round(ev.gate, 1), "lost_for": self.lost_for,
+                                "others": len(self.others)}
         C = self.C
         if not np.all(view.valid[int(np.clip(pred[1], 0, C - 1)), int(np.clip(pred[0], 0, C - 1))]) or \
                 not bool(inside_image(pred_frame, *view.frame_wh)):
@@ -803,7 +930,9 @@ class UgvTracker:
             rival = self.rival(ev, scored)
             if rival:
                 return self.lose(view, pred, scored, meta, recentred, why=rival)
-            return self.accept(view, ev, scored[0], meta, recentred)
+            obs = self.accept(view, ev, scored[0], meta, recentred)
+            self.spawn_others(ev, view.frame_id)
+            return obs
         return self.lose(view, pred, scored, meta, recentred)
 
     # ------------------------------------------------------------ the phases of update
@@ -828,6 +957,8 @@ class UgvTracker:
             self.A = compose(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]), self.A)
             self.pos, pred = self.pos + shift, pred + shift
             self.last_ok = self.last_ok + shift
+            for o in self.others:
+                o.pos, o.start = o.pos + shift, o.start + shift
             return pred, True
         return pred, False
 

@@ -279,9 +279,10 @@ def test_a_vehicle_larger_than_the_canvas_is_tracked_not_refused() -> None:
 def test_a_twin_passing_while_the_vehicle_is_hidden_is_never_ok() -> None:
     """A second vehicle of the same look drives the same road the other way and passes just
     as the UGV is under the tree crown (``twin_meets: crown``): the localiser must not take
-    it for the UGV. The twin moves against the UGV's heading, so it is rejected: here 1 ok frame
-    of 91 lands on it (the first frame of a re-acquisition), against 31 of 96 with the rule
-    switched off (``max_counter_angle_deg: 180``, checked below too)."""
+    it for the UGV. The twin moves against the UGV's heading, and it has been followed as another
+    vehicle since it came near, so it is rejected: at most 1 ok frame lands on it, against 31 of
+    96 with both rules switched off (``max_counter_angle_deg: 180``, ``others_within_sizes: 0``;
+    checked below, and each rule alone)."""
     s = render_sequence(_ground(), SimConfig(width=640, height=360, n_frames=120, seed=3, twin=True,
                                              twin_offset=1.2, twin_meets="crown"))
     assert s.twin_boxes_px is not None and s.events["twin_near"]
@@ -303,8 +304,13 @@ def test_a_twin_passing_while_the_vehicle_is_hidden_is_never_ok() -> None:
 
     on_twin, off, inside = run(UgvTrackerConfig())
     assert on_twin <= 1 and off <= 1 and inside >= 0.9 * len(s.frame_ids)
-    blind_twin, blind_off, _ = run(UgvTrackerConfig(max_counter_angle_deg=180.0))
-    assert blind_twin >= 20 and blind_off >= 20  # the scene does fool a localiser without the rule
+    # each identity rule alone keeps the twin off: the twin, followed since it came near, is
+    # "another vehicle"; its motion against the heading is too
+    for alone in (UgvTrackerConfig(max_counter_angle_deg=180.0), UgvTrackerConfig(others_within_sizes=0)):
+        twin_alone, off_alone, _ = run(alone)
+        assert twin_alone <= 1 and off_alone <= 1
+    blind_twin, blind_off, _ = run(UgvTrackerConfig(max_counter_angle_deg=180.0, others_within_sizes=0))
+    assert blind_twin >= 20 and blind_off >= 20  # the scene does fool a localiser without the rules
 
 
 def test_a_candidate_moving_against_the_heading_is_another_vehicle() -> None:

@@ -335,6 +335,63 @@ def test_lose_and_coast_follow_the_prediction() -> None:
     assert obs.status == "lost" and "outside the frame ([-20.0, 5.0])" in obs.reason and tr.lost_for == 18
 
 
+def _two(x0: int, y0: int, x1: int, y1: int) -> NDArray[np.uint8]:
+    """The scene with the vehicle at (x0, y0) and a look-alike at (x1, y1)."""
+    img = _scene(x0, y0)
+    img[y1:y1 + VH, x1:x1 + VW] = (25, 25, 35)
+    img[y1 + 2:y1 + VH - 2, x1 + 3:x1 + VW - 3] = (230, 225, 200)
+    return img
+
+
+def _moving_at(tr: UgvTracker, *xy_frame: tuple[float, float]) -> NDArray[np.bool_]:
+    """A foreground with a vehicle-sized blob at each frame position (the vehicles that move)."""
+    fg = np.zeros((tr.C, tr.C), bool)
+    for x, y in xy_frame:
+        bx, by, bw, bh = tr.box_at(apply_homography(tr.A, np.array([[x, y]]))[0])
+        fg[by:by + bh, bx:bx + bw] = True
+    return fg
+
+
+def test_a_followed_look_alike_is_never_taken_for_the_ugv() -> None:
+    tr, _ = _started(60, 60)
+    # a look-alike 40 px (3.3 vehicle sizes) to the right moves: it is followed from this frame
+    view = tr.to_canvas("f1", _two(60, 60, 100, 60))
+    ev = tr.evidence(view, tr.centre, _moving_at(tr, _centre(60, 60), _centre(100, 60)), None)
+    tr.spawn_others(ev, "f1")
+    assert len(tr.others) == 1 and tr.others[0].since == "f1"
+    other_can = apply_homography(tr.A, _centre(100, 60)[None])[0]
+    np.testing.assert_allclose(tr.others[0].pos, other_can, atol=1.0)
+    # it drives 4 px a frame down while the UGV stands: its own template follows it
+    for t in range(1, 5):
+        view = tr.to_canvas(f"f{t + 1}", _two(60, 60, 100, 60 + 4 * t))
+        ev = tr.evidence(view, tr.centre, None, None)
+        tr.follow_others(ev)
+    (o,) = tr.others
+    np.testing.assert_allclose(o.pos, other_can + [0.0, 32.0], atol=1.5)
+    assert o.moved >= tr.size and o.unseen == 0 and o.vel[1] > 2.0
+    # the UGV is lost and a candidate verifies on the look-alike: rejected as that vehicle; one on
+    # the UGV is kept
+    tr.lost_for = 2
+    on_other = ev.candidate(o.pos, "template", search=2)
+    on_ugv = ev.candidate(tr.centre, "template", search=2)
+    assert on_other is not None and on_ugv is not None
+    scored = tr.others_gate(ev, [(1.0, 1.0, on_other, 0.9, ""), (1.0, 0.9, on_ugv, 0.8, "")])
+    assert scored[0][2] is on_ugv and scored[0][0] == 1.0
+    assert scored[1][0] == 0.0 and "on another vehicle, followed since frame f1" in scored[1][4]
+    # a still object is not a vehicle that was followed (a parked look-alike is left to the other
+    # rules), and a patch of ground is never started as one
+    tr2, _ = _started(60, 60)
+    view = tr2.to_canvas("f1", _scene(60, 60))
+    ev = tr2.evidence(view, tr2.centre, _moving_at(tr2, _centre(60, 60), _centre(100, 60)), None)
+    tr2.spawn_others(ev, "f1")
+    assert tr2.others == []
+    # switched off
+    tr3, _ = _started(60, 60, UgvTrackerConfig(others_within_sizes=0))
+    view = tr3.to_canvas("f1", _two(60, 60, 100, 60))
+    tr3.spawn_others(tr3.evidence(view, tr3.centre, _moving_at(tr3, _centre(100, 60)), None), "f1")
+    assert tr3.others == []
+
+
 # ------------------------------------------------------------------ update
 
 def test_update_follows_a_moving_vehicle_and_is_what_track_ugv_does() -> None:
