@@ -184,9 +184,10 @@ class UgvTrackerConfig:
     """Largest gate radius in vehicle sizes."""
     coast_frames: int = 15
     """Lost longer than this: the prediction stops moving (velocity decays to zero) ..."""
-    lost_search: Literal["centre", "prediction"] = "centre"
-    """... and the search restarts under the frame's centre (the drone keeps the UGV in view),
-    or (``prediction``) stays where the prediction stopped."""
+    lost_search: Literal["both", "centre", "prediction"] = "both"
+    """... and the search alternates, frame by frame, between where the prediction stopped and
+    under the frame's centre (``both``: a drone keeps its UGV in view, but not always centred;
+    a UGV that stopped is still where it was), or only ``centre``, or only ``prediction``."""
     velocity_gain: float = 0.35
     """Weight of the newest displacement in the smoothed velocity."""
     max_speed_mps: float = 2.0
@@ -226,8 +227,8 @@ class UgvTrackerConfig:
     """... and an other whose template is not found for this many frames is forgotten."""
 
     def __post_init__(self) -> None:
-        if self.lost_search not in ("centre", "prediction"):
-            raise ConfigError(f"lost_search must be centre or prediction; got {self.lost_search!r}.",
+        if self.lost_search not in ("both", "centre", "prediction"):
+            raise ConfigError(f"lost_search must be both, centre or prediction; got {self.lost_search!r}.",
                               key="lost_search")
         if self.appearance not in ("auto", "csrt", "kcf", "mil"):
             raise ConfigError(f"appearance must be auto, csrt, kcf or mil; got {self.appearance!r}.",
@@ -662,6 +663,7 @@ class UgvTracker:
         self.trk: AppearanceTracker | None = None
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
+        self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -770,6 +772,7 @@ class UgvTracker:
         self.levels.clear()
         self.history.clear()
         self.others = []
+        self.parked = None
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -906,8 +909,7 @@ class UgvTracker:
             self.t_now = self.physics.time_of(frame_id)
         self.H_seed_from_cur = compose(self.H_seed_from_cur, np.asarray(H_prev_from_cur, dtype=np.float64))
         img = _rgb(image)
-        if self.cfg.lost_search == "centre" and self.lost_for > self.cfg.coast_frames:
-            self.search_from_centre(img.shape[1], img.shape[0])
+        self.search_lost(img.shape[1], img.shape[0])
         pred, recentred = self.predict()
         view = self.to_canvas(frame_id, img)
         pred_frame = apply_homography(invert(view.M), pred[None])[0]
@@ -937,11 +939,25 @@ class UgvTracker:
 
     # ------------------------------------------------------------ the phases of update
 
+    def search_lost(self, width: int, height: int) -> None:
+        """Lost for longer than ``coast_frames`` (a ``width`` x ``height`` frame): the coasted
+        prediction means little by now. By ``lost_search``: ``both`` searches, frame by frame
+        in turn, under the frame's centre (:meth:`search_from_centre`) and where the coast
+        stopped (a UGV that stopped is still there; a drone keeps its UGV in view but not
+        always centred); ``centre`` only the one, ``prediction`` only the other."""
+        cfg = self.cfg
+        if cfg.lost_search == "prediction" or self.lost_for <= cfg.coast_frames:
+            return
+        if self.parked is None:  # where the coasted prediction stopped (seed-frame px)
+            self.parked = self.seed_xy(self.pos)
+        if cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
+            self.search_from_centre(width, height)
+        else:
+            self.pos, self.vel = apply_homography(self.A, self.parked[None])[0], np.zeros(2)
+
     def search_from_centre(self, width: int, height: int) -> None:
-        """Lost for longer than ``coast_frames``: the coasted prediction means little by now, and
-        the drone keeps its UGV in view, so the search restarts under the frame's centre (the
-        physics gate still bounds how far a re-acquisition may be from the last verified
-        position)."""
+        """The search restarts under the frame's centre (the physics gate still bounds how far
+        a re-acquisition may be from the last verified position)."""
         M = compose(self.A, self.H_seed_from_cur)
         self.pos = apply_homography(M, np.array([[(width - 1) / 2, (height - 1) / 2]]))[0]
         self.vel = np.zeros(2)
@@ -992,9 +1008,14 @@ class UgvTracker:
         at most ``max_background_lag``; unstretched while it stands."""
         cfg = self.cfg
         speed = float(np.linalg.norm(self.vel))
-        if speed < cfg.moving_canvas_px:  # standing (or not yet measured): nothing to stretch for
+        if speed < cfg.moving_canvas_px and self.lost_for > 0 and len(self.history) > cfg.max_background_lag:
+            # lost while standing: it may be starting off, slowly, and would stay in a short
+            # background (the frames of its stop); the longest lags
+            stretch = cfg.max_background_lag / max(cfg.background_lags)
+        elif speed < cfg.moving_canvas_px:  # standing (or not yet measured): nothing to stretch for
             return sorted(cfg.background_lags)
-        stretch = max(1.0, cfg.background_lengths * self.size / speed / min(cfg.background_lags))
+        else:
+            stretch = max(1.0, cfg.background_lengths * self.size / speed / min(cfg.background_lags))
         return sorted({min(int(round(lag * stretch)), cfg.max_background_lag) for lag in cfg.background_lags})
 
     def foreground(self, view: CanvasView) -> tuple[NDArray[np.bool_] | None, NDArray[np.uint8] | None]:
@@ -1166,6 +1187,7 @@ class UgvTracker:
                 self.vel = self.heading.copy()
         self.pos = best.xy
         self.last_ok = self.pos.copy()
+        self.parked = None
         meta.update({"winner": best.source, "appearance": round(best.appearance, 3),
                      "foreground": None if best.motion is None else round(best.motion, 3)})
         reacquired = self.lost_for > 0

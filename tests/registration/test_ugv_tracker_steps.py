@@ -392,6 +392,34 @@ def test_a_followed_look_alike_is_never_taken_for_the_ugv() -> None:
     assert tr3.others == []
 
 
+def test_a_long_loss_searches_by_turns_under_the_frame_centre_and_where_the_coast_stopped() -> None:
+    for mode, expect in (("both", ["centre", "parked", "centre"]), ("centre", ["centre"] * 3),
+                         ("prediction", ["parked"] * 3)):
+        tr, _ = _started(60, 60, UgvTrackerConfig(lost_search=mode))  # type: ignore[arg-type]
+        stopped = tr.centre + [10.0, -6.0]
+        centre = apply_homography(tr.A, np.array([[(W - 1) / 2, (H - 1) / 2]]))[0]
+        tr.pos, tr.vel, tr.lost_for = stopped.copy(), np.array([0.3, 0.0]), tr.cfg.coast_frames
+        tr.search_lost(W, H)
+        assert np.array_equal(tr.pos, stopped)  # not lost long enough yet
+        got = []
+        for _ in range(3):
+            tr.lost_for += 1
+            tr.search_lost(W, H)
+            got.append("centre" if np.allclose(tr.pos, centre) else "parked" if np.allclose(tr.pos, stopped) else "?")
+        assert got == expect, mode
+        assert mode == "prediction" or not tr.vel.any()
+
+
+def test_lost_while_standing_the_background_takes_its_longest_lags() -> None:
+    tr, _ = _started(60, 60)
+    tr.history.extend((GROUND, EYE.copy()) for _ in range(tr.cfg.max_background_lag))
+    assert tr.lags() == [4, 7, 10, 14, 18]  # standing and verified: the stop's own frames are fine
+    tr.lost_for = 1  # lost while standing: it may be starting off, slowly
+    assert tr.lags() == [13, 23, 33, 47, 60]
+    tr.vel = np.array([3.0, 0.0])  # moving at 3 canvas px a frame: stretched to one size (24 px) in 8
+    assert tr.lags() == [8, 14, 20, 28, 36]
+
+
 # ------------------------------------------------------------------ update
 
 def test_update_follows_a_moving_vehicle_and_is_what_track_ugv_does() -> None:
