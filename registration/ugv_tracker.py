@@ -993,9 +993,12 @@ class UgvTracker:
         span = np.array([[-2 * C, -2 * C], [3 * C, -2 * C], [3 * C, 3 * C], [-2 * C, 3 * C]], dtype=np.float64)
         pre = apply_homography(invert(M), span)
         h, w = img.shape[:2]
-        x0, y0 = (int(np.clip(np.floor(v), 0, lim)) for v, lim in zip(pre.min(0), (w, h), strict=True))
-        x1, y1 = (int(np.clip(np.ceil(v), 0, lim)) for v, lim in zip(pre.max(0), (w, h), strict=True))
-        crop = img[y0:max(y1, y0 + 1), x0:max(x1, x0 + 1)]
+        # at least one pixel, even when the canvas lies wholly off the frame (a long loss
+        # searching where the coast stopped): the history keeps one entry per frame
+        x0, y0 = (int(np.clip(np.floor(v), 0, lim - 1)) for v, lim in zip(pre.min(0), (w, h), strict=True))
+        x1, y1 = (int(np.clip(np.ceil(v), lo + 1, lim)) for v, lo, lim in zip(pre.max(0), (x0, y0), (w, h),
+                                                                               strict=True))
+        crop = img[y0:y1, x0:x1]
         T = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])  # frame <- crop
         crop, S = _area_averaged(crop, compose(M, T), self.centre)
         T = compose(T, S)  # frame <- the kept (possibly shrunk) crop

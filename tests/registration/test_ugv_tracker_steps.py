@@ -447,6 +447,18 @@ def test_update_follows_a_moving_vehicle_and_is_what_track_ugv_does() -> None:
         assert a.xy_px is not None and b.xy_px is not None and np.array_equal(a.xy_px, b.xy_px)
 
 
+def test_a_canvas_wholly_off_the_frame_is_remembered_and_lost() -> None:
+    """A long loss may search where the coast stopped, off the frame the camera now shows: the
+    frame is kept (one entry per frame for the background's lags) and the update says lost."""
+    tr, _ = _started(60, 60)
+    tr.A = compose(_shift(-1200.0, -1000.0), tr.A)  # the canvas 600 x 500 frame px beyond the frame
+    tr.remember(_scene(60, 60), compose(tr.A, tr.H_seed_from_cur))
+    crop, _ = tr.history[-1]
+    assert crop.size > 0 and len(tr.history) == 2
+    obs = tr.update("f1", _scene(60, 60), EYE)
+    assert obs.status == "lost" and "outside the frame" in obs.reason and len(tr.history) == 3
+
+
 REAL = REALDATA / "drone_dataset_brighton_beach" / "images" / "DJI_0025.JPG"
 
 
