@@ -25,11 +25,10 @@ widens until a candidate verifies again, when the tracker is re-initialised ther
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 import cv2
@@ -581,8 +580,8 @@ class _Other:
     pos: NDArray[np.float64]
     template: NDArray[np.float32]
     since: str  # the frame it was first seen in
-    vel: NDArray[np.float64] = dataclasses.field(default_factory=lambda: np.zeros(2))
-    start: NDArray[np.float64] = dataclasses.field(default_factory=lambda: np.zeros(2))
+    vel: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
+    start: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
     unseen: int = 0  # frames since its template was last found
 
     @property
@@ -828,10 +827,12 @@ class UgvTracker:
         self.others = kept
 
     def others_gate(self, ev: _Evidence, scored: list[Scored]) -> list[Scored]:
-        """``scored`` with every verified candidate within three quarters of a vehicle size
-        of a followed other (its template may have settled off its centre) that has moved at least a vehicle size since it was first seen (and was found in
-        the last 5 frames) rejected (it is that vehicle), sorted again. While the UGV is tracked and such an other is within half
-        a size of its prediction too, position cannot tell them apart and continuity decides."""
+        """``scored`` with every verified candidate within three quarters of a vehicle size of
+        a followed other rejected (it is that vehicle), sorted again. Only others that have
+        moved at least a vehicle size since they were first seen and were found in the last 5
+        frames count; the radius allows for a template that settled off the other's centre.
+        While the UGV is tracked and such an other is within half a size of its prediction
+        too, position cannot tell them apart and continuity decides."""
         movers = [o for o in self.others if o.moved >= ev.size and o.unseen <= 5]
         if not movers:
             return scored
