@@ -343,6 +343,12 @@ def _area_averaged(img: NDArray[np.uint8], M: NDArray[np.float64], at: NDArray[n
     return out, np.diag([1 / f, 1 / f, 1.0])
 
 
+def _on_canvas(box: tuple[int, int, int, int], C: int, margin: int = 0) -> bool:
+    """Whether the ``(x, y, w, h)`` box grown by ``margin`` px lies wholly on the (C, C) canvas."""
+    x, y, w, h = box
+    return x - margin >= 0 and y - margin >= 0 and x + w + margin <= C and y + h + margin <= C
+
+
 def _box_at(xy: NDArray[np.float64], bw: int, bh: int) -> tuple[int, int, int, int]:
     """Integer ``(x, y, w, h)`` of a ``bw`` x ``bh`` box centred on ``xy`` (canvas px)."""
     return int(round(xy[0] - (bw - 1) / 2)), int(round(xy[1] - (bh - 1) / 2)), bw, bh
@@ -694,7 +700,7 @@ class UgvTracker:
         (degrees) about its centre, so that the bank follows the vehicle's heading changes
         ([]: the box is not wholly on the canvas)."""
         x, y, w, h = self.box_at(xy)
-        if x < 0 or y < 0 or x + w > self.C or y + h > self.C:
+        if not _on_canvas((x, y, w, h), self.C):
             return []
         out = [grey[y:y + h, x:x + w].astype(np.float32)]
         cx, cy = x + (w - 1) / 2, y + (h - 1) / 2
@@ -818,7 +824,7 @@ class UgvTracker:
                 o.vel = v * min(1.0, 0.33 * ev.size / max(float(np.linalg.norm(v)), 1e-9))
                 o.pos, o.unseen = found, 0
                 fx, fy, fw, fh = _box_at(found, ev.bw, ev.bh)
-                if fx >= 0 and fy >= 0 and fx + fw <= self.C and fy + fh <= self.C and app >= self.cfg.bank_update:
+                if _on_canvas((fx, fy, fw, fh), self.C) and app >= self.cfg.bank_update:
                     o.template = ev.grey[fy:fy + fh, fx:fx + fw].astype(np.float32)
             else:
                 o.pos, o.vel, o.unseen = guess, 0.8 * o.vel, o.unseen + 1
@@ -872,14 +878,14 @@ class UgvTracker:
                 continue
             x, y, w, h = _box_at(b, ev.bw, ev.bh)
             m = int(np.ceil(0.25 * size))
-            if x - m < 0 or y - m < 0 or x + w + m > self.C or y + h + m > self.C:
+            if not _on_canvas((x, y, w, h), self.C, m):
                 continue
             app, where = _ncc_best(ev.grey[y - m:y + h + m, x - m:x + w + m].astype(np.float32), ev.bank)
             if app < cfg.strong_appearance:
                 continue
             at = np.array([x - m + where[0], y - m + where[1]])
             x, y, w, h = _box_at(at, ev.bw, ev.bh)
-            if x < 0 or y < 0 or x + w > self.C or y + h > self.C:
+            if not _on_canvas((x, y, w, h), self.C):
                 continue
             self.others.append(_Other(at, ev.grey[y:y + h, x:x + w].astype(np.float32), frame_id, start=at.copy()))
 
