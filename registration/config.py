@@ -83,6 +83,7 @@ class RegistrationConfig:
     max_iters: int = field(default=10000, metadata=_help("robust estimator iterations"))
     confidence: float = field(default=0.9999, metadata=_help("robust estimator confidence"))
     clahe: bool = field(default=False, metadata=_help("always equalise local contrast (CLAHE) before feature detection"))
+    clahe_weak: bool = field(default=True, metadata=_help("a pair that is only weak is registered again on CLAHE-equalised frames and the better result kept: a dark shadow over part of a frame leaves few keypoints on the ground there, and the few inliers may then lie on a large moving vehicle (on close-ups in the canopy shadow, the weak pairs' corner errors of up to 36 px fall to 0.3 px: benchmarks/localiser.py)"))
     clahe_below: float = field(default=12.0, metadata=_help("CLAHE is applied to both frames of a pair when either one's fine-scale contrast (grey std of the image minus its Gaussian blur, sigma 4 working px) is below this; low-contrast terrain such as bare fields and NIR then yields keypoints. 0: never automatically"))
     guided_matching: bool = field(default=True, metadata=_help("re-match around the first homography's prediction, then re-estimate"))
     guided_radius_px: float = field(default=3.0, metadata=_help("search radius of guided matching (working px); like ransac_thresh_px, so that guided matches add support to the first model instead of pulling it onto another plane (parallax)"))

@@ -12,7 +12,8 @@ once per frame in a sequence, see :func:`register_prepared`):
    matching + Lowe ratio test, first among the ``match_subset`` strongest keypoints of
    each frame and among all of them only when that gives no ok result; when a pair of
    low-contrast frames (bare fields, NIR; :func:`fine_contrast` below ``clahe_below``)
-   fails, steps 5-9 are tried again on CLAHE-equalised frames;
+   fails, or any pair is only weak (``clahe_weak``), steps 5-9 are tried again on
+   CLAHE-equalised frames and the better result is kept;
 6. robust homography ``cv2.findHomography(..., cv2.USAC_MAGSAC)`` (or, with ``model:
    affine``, ``cv2.estimateAffine2D`` with the same estimator: see
    :mod:`registration.motion` for when that is the exact model), then guided matching
@@ -240,14 +241,23 @@ def register_prepared(ref: PreparedFrame, cur: PreparedFrame, config: Registrati
     contrast = min(ref.contrast, cur.contrast)
     details = {"fine_contrast": round(contrast, 3)}
     first = _estimate_subset_first(ref, cur, cfg, H_init, cfg.clahe, details, t0)
-    if first.status != PairStatus.FAILED or cfg.clahe or not contrast < cfg.clahe_below:
+    weak = first.status == PairStatus.WEAK and cfg.clahe_weak
+    if cfg.clahe or first.status == PairStatus.OK or not (weak or contrast < cfg.clahe_below):
         return first
-    # Low-contrast frames (bare fields, NIR): equalising local contrast (CLAHE) finds
-    # keypoints there, but noisier ones, so it is the second attempt, not the first.
+    # Low-contrast frames (bare fields, NIR), or a weak pair (a dark shadow over part of the
+    # frame leaves few keypoints on the ground there, and the few inliers may lie on a large
+    # moving vehicle instead): equalising local contrast (CLAHE) finds keypoints there, but
+    # noisier ones, so it is the second attempt, not the first; the better of the two is kept.
     second = _estimate_subset_first(ref, cur, cfg, H_init, True, {**details, "first_attempt": first.reason}, t0)
-    if second.status != PairStatus.FAILED:
+    if _STATUS_RANK[second.status] > _STATUS_RANK[first.status] or (
+            second.status == first.status != PairStatus.FAILED and second.n_inliers > first.n_inliers):
         return second
-    return dataclasses.replace(first, reason=f"{first.reason} (also with CLAHE: {second.reason})")
+    if first.status == PairStatus.FAILED:
+        return dataclasses.replace(first, reason=f"{first.reason} (also with CLAHE: {second.reason})")
+    return first
+
+
+_STATUS_RANK = {PairStatus.FAILED: 0, PairStatus.WEAK: 1, PairStatus.OK: 2}
 
 
 def _estimate_subset_first(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig,
