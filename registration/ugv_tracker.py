@@ -528,7 +528,11 @@ class _Evidence:
         if against:
             return conf, against
         stayed = self.last_ok is not None and float(np.linalg.norm(c.xy - self.last_ok)) <= cfg.max_jump * self.size
-        if dist > cfg.max_jump * self.size and not stayed and (
+        # where no background frame saw the box (a large vehicle at the edge of a frame that
+        # follows it) motion cannot tell; a strong match to the bank and the seed may jump then
+        unseen_strong = c.motion is None and app >= cfg.strong_appearance and \
+            c.seed_appearance >= cfg.min_appearance
+        if dist > cfg.max_jump * self.size and not stayed and not unseen_strong and (
                 c.off_motion is None or c.off_motion > cfg.max_off_motion * self.size
                 or c.motion is None or c.motion < cfg.min_motion):
             # a static look-alike on the ground never moves; the vehicle does (or stays put, where

@@ -78,6 +78,28 @@ def test_seneca_bare_field_pair_registers_after_the_clahe_retry() -> None:
     assert off.status == PairStatus.FAILED
 
 
+def test_a_weak_pair_in_deep_shadow_is_registered_again_on_clahe_frames() -> None:
+    """A Brighton photo darkened to 30 % (a frame in a canopy shadow) and a crop of it moved
+    by (20, 8) px: the plain keypoints give a weak result (with ``min_inliers_ok`` 100), and
+    CLAHE finds the shadowed ground's texture, which makes the pair ok with many more inliers
+    (``clahe_weak``, the default); without it the weak result is kept (``clahe_below`` 0: the
+    low-contrast retry is off, so that only ``clahe_weak`` decides)."""
+    import cv2
+
+    from registration.config import QualityThresholds
+
+    _images(BRIGHTON)
+    g = cv2.resize(read_rgb(BRIGHTON / "DJI_0025.JPG"), (1000, 562), interpolation=cv2.INTER_AREA).astype(np.float32)
+    a, b = ((g[y:y + 480, x:x + 640] * 0.3 + 10).astype(np.uint8) for x, y in ((50, 50), (70, 58)))
+    quality = QualityThresholds(min_inliers_ok=100)
+    plain = register_pair(a, b, config=RegistrationConfig(quality=quality, clahe_below=0, clahe_weak=False))
+    assert plain.status == PairStatus.WEAK and "inliers < 100" in plain.reason and not plain.details["clahe"]
+    res = register_pair(a, b, config=RegistrationConfig(quality=quality, clahe_below=0))
+    assert res.status == PairStatus.OK and res.details["clahe"] is True, res.reason
+    assert res.n_inliers > 3 * plain.n_inliers and res.details["first_attempt"] == plain.reason
+    np.testing.assert_allclose(res.H_ref_from_cur[:2, 2], [20.0, 8.0], atol=0.1)
+
+
 def test_brighton_affine_model_closes_a_low_overlap_triple_more_consistently() -> None:
     """DJI_0019, DJI_0020, DJI_0021 (forest line, ~14 m per photo): (t, t+2) overlaps
     ~27 % and its matches sit on the road in one corner of the strip. The gimbal holds

@@ -245,6 +245,34 @@ def test_a_candidate_at_the_frame_edge_needs_most_of_its_box_in_the_frame() -> N
     assert inner is not None and inner.xy[0] <= truth[0] - 2 and inner.appearance < near.appearance
 
 
+def test_a_strong_match_may_jump_where_no_background_frame_saw_it() -> None:
+    """A jump of more than ``max_jump`` sizes needs a moving blob, unless no background frame
+    saw the box (motion cannot tell: a large vehicle at the edge of a frame that follows it);
+    then a strong match to the bank and the seed is enough, and a weaker one is not."""
+    tr, _ = _started()
+    tr.lost_for = 2
+    pred, _ = tr.predict()
+    view = tr.to_canvas("f1", _scene(74, 60))  # 14 px right: 28 canvas px, beyond 0.5 x 24
+    truth = tr.centre + [28.0, 0.0]
+    fg = np.zeros_like(view.valid)
+
+    def verdict(seen: bool, config: UgvTrackerConfig | None = None) -> tuple[Any, str]:
+        tr.fg_valid = view.valid.copy() if seen else np.zeros_like(view.valid)
+        if config is not None:
+            tr.cfg = config
+        ev = tr.evidence(view, pred, fg, None)
+        c = ev.candidate(truth, "template", search=2)
+        assert c is not None and np.allclose(c.xy, truth, atol=0.5) and c.appearance > 0.95
+        return c, ev.verdict(c)[1]
+
+    c, why = verdict(seen=False)
+    assert c.motion is None and why == ""
+    c, why = verdict(seen=True)  # seen and not moving: a static look-alike
+    assert c.motion == 0.0 and "jumps 28 canvas px from the prediction without a moving blob" in why
+    c, why = verdict(seen=False, config=UgvTrackerConfig(strong_appearance=0.999))
+    assert c.motion is None and "jumps 28 canvas px" in why
+
+
 def test_a_cast_shadow_is_not_foreground() -> None:
     """The ground darkened by a shadow keeps its colour; the vehicle replaces it."""
     tr, _ = _started()
