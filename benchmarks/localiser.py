@@ -31,7 +31,8 @@ Methods, all seeded with the same true box in frame 0:
   prediction. When a peer reports failure its last position is kept (in its favour) and
   the frame counts as not ok.
 
-Per method and sequence: share of frames whose position lies inside the true box (the
+Per sequence, the registration's error on each usable consecutive pair against the true
+homography (median distance over a 5x5 grid of frame points). Per method and sequence: share of frames whose position lies inside the true box (the
 frames after the seed with the vehicle's centre in view; the simulated camera does not always
 keep up), median centre error (px), share of frames reported ok, the share
 of *ok* frames whose position is off the vehicle (outside the true box), and the largest
@@ -292,8 +293,17 @@ def register(seq: SimSequence) -> tuple[Callable[[str, str], NDArray[np.float64]
                                                                          auto_motion_model=False))
     cons = reg.consecutive()
     H_reg = {(lk.ref, lk.cur): lk.result.H_ref_from_cur for lk in cons if lk.result.usable}
+    # each usable pair's error: the median over a 5x5 grid of frame points of the distance
+    # between where its homography and the true one map them (frame px)
+    w, h = seq.config.width, seq.config.height
+    grid = np.array([[x, y] for x in np.linspace(0, w - 1, 5) for y in np.linspace(0, h - 1, 5)])
+    errs = np.array([np.median(np.linalg.norm(apply_homography(H, grid) - apply_homography(seq.true_H(a, b), grid),
+                                              axis=1)) for (a, b), H in H_reg.items()])
     info = {"register_s": round(time.perf_counter() - t0, 1), "registration_pairs": len(cons),
-            "registration_ok_pairs": len(H_reg)}
+            "registration_ok_pairs": len(H_reg),
+            "registration_error_px_median_p90_max": [round(float(np.percentile(errs, q)), 2) for q in (50, 90, 100)]
+            if errs.size else None,
+            "registration_pairs_over_2px": int((errs > 2).sum())}
     return (lambda a, b: H_reg.get((a, b))), info
 
 
@@ -380,7 +390,10 @@ def markdown(res: dict[str, Any]) -> str:
                   + (f", {ev['twin_near']} with the look-alike within 4 lengths" if "twin_near" in ev else "")
                   + f"; top speed {s['top_speed_mps']:g} m/s"
                   + (f"; registration {s['registration_ok_pairs']}/{s['registration_pairs']} pairs usable "
-                     f"({s['register_s']} s)" if "register_s" in s else "") + ".", "",
+                     f"({s['register_s']} s)" if "register_s" in s else "")
+                  + (f", their error against the true homographies {e[0]:g} px median, {e[1]:g} px P90, {e[2]:g} px "
+                     f"at most, {s['registration_pairs_over_2px']} pairs over 2 px"
+                     if (e := s.get("registration_error_px_median_p90_max")) else "") + ".", "",
                   "| method | inside true box | median centre error (px) | frames ok | ok but off the vehicle | "
                   "inside when occluded | largest implied speed (m/s) | time (s) |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"]
