@@ -16,11 +16,11 @@ split: {block_size: 2, val_fraction: 0.15}   # blocks of 2 annotated frames (see
 segmentation:
   enabled: true
   source: predicted               # cost maps from the trained model, as in the paper
-  config:                         # baselines/segmentation/configs/segformer-small.yaml, 12 epochs
+  config:                         # baselines/segmentation/configs/segformer-small.yaml, 10 epochs
     name: segformer-small
     model: {family: segformer, variant: b0}
     augment: {scale_min: 0.8, scale_max: 1.25, max_angle_deg: 10, class_balanced: 0.6}
-    train: {epochs: 12, batch_size: 8, crop_size: 128, crops_per_frame: 20, lr: 0.0015,
+    train: {epochs: 10, batch_size: 8, crop_size: 128, crops_per_frame: 20, lr: 0.0015,
             weight_decay: 0.01, warmup_fraction: 0.05, schedule: poly,
             class_weights: inverse_frequency, class_weight_max: 8}
     infer: {mode: slide, window: 544, stride: 416, batch_size: 1}
