@@ -529,8 +529,7 @@ class _Evidence:
             return conf, against
         stayed = self.last_ok is not None and float(np.linalg.norm(c.xy - self.last_ok)) <= cfg.max_jump * self.size
         # where no background frame saw the box (a large vehicle at the edge of a frame that
-        # follows it) motion cannot tell; a strong match to the bank and the seed may then jump,
-        # and need not come up to the recent level (it comes out from under a crown)
+        # follows it) motion cannot tell; a strong match to the bank and the seed may jump then
         unseen_strong = c.motion is None and app >= cfg.strong_appearance and \
             c.seed_appearance >= cfg.min_appearance
         if dist > cfg.max_jump * self.size and not stayed and not unseen_strong and (
@@ -542,7 +541,7 @@ class _Evidence:
                           f"there (foreground {0.0 if c.motion is None else c.motion:.2f})")
         centred = c.off_motion is not None and c.off_motion <= cfg.max_off_motion * self.size and \
             c.motion is not None and c.motion >= cfg.min_motion
-        if app < self.level - cfg.appearance_drop and not centred and not unseen_strong:
+        if app < self.level - cfg.appearance_drop and not centred:
             return conf, (f"appearance fell to {app:.2f} from a recent {self.level:.2f} (occluded?) without a "
                           "moving blob centred there")
         if self.moving and c.off_motion is not None and c.off_motion > cfg.max_off_motion * self.size:

@@ -271,11 +271,6 @@ def test_a_strong_match_may_jump_where_no_background_frame_saw_it() -> None:
     assert c.motion == 0.0 and "jumps 28 canvas px from the prediction without a moving blob" in why
     c, why = verdict(seen=False, config=UgvTrackerConfig(strong_appearance=0.999))
     assert c.motion is None and "jumps 28 canvas px" in why
-    # below the recent level (level - appearance_drop = 0.999): unseen, a strong match is still
-    # taken (a vehicle coming out from under a crown)
-    tr.levels.extend([1.0, 1.0, 1.0])
-    c, why = verdict(seen=False, config=UgvTrackerConfig(appearance_drop=0.001))
-    assert c.appearance < 0.999 and why == ""
 
 
 def test_a_cast_shadow_is_not_foreground() -> None:
