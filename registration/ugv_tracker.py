@@ -528,20 +528,22 @@ class _Evidence:
         if against:
             return conf, against
         stayed = self.last_ok is not None and float(np.linalg.norm(c.xy - self.last_ok)) <= cfg.max_jump * self.size
-        # where no background frame saw the box (a large vehicle at the edge of a frame that
-        # follows it) motion cannot tell; a strong match to the bank and the seed may jump then
+        # what vouches for a candidate the appearance alone does not carry (a jump, a fall from
+        # the recent level): a moving blob centred on it; or, where no background frame saw the
+        # box (motion None: a large vehicle at the edge of a frame that follows it, or coming
+        # out from under a crown), motion cannot tell, and a strong match to the bank and the
+        # seed stands in for it. A box the background saw still (motion 0) is not moving.
+        centred = c.off_motion is not None and c.off_motion <= cfg.max_off_motion * self.size and \
+            c.motion is not None and c.motion >= cfg.min_motion
         unseen_strong = c.motion is None and app >= cfg.strong_appearance and \
             c.seed_appearance >= cfg.min_appearance
-        if dist > cfg.max_jump * self.size and not stayed and not unseen_strong and (
-                c.off_motion is None or c.off_motion > cfg.max_off_motion * self.size
-                or c.motion is None or c.motion < cfg.min_motion):
+        vouched = centred or unseen_strong
+        if dist > cfg.max_jump * self.size and not stayed and not vouched:
             # a static look-alike on the ground never moves; the vehicle does (or stays put, where
             # it was last verified: it stopped): a jump must land on the centre of a moving blob
             return conf, (f"{c.source} jumps {dist:.0f} canvas px from the prediction without a moving blob "
                           f"there (foreground {0.0 if c.motion is None else c.motion:.2f})")
-        centred = c.off_motion is not None and c.off_motion <= cfg.max_off_motion * self.size and \
-            c.motion is not None and c.motion >= cfg.min_motion
-        if app < self.level - cfg.appearance_drop and not centred:
+        if app < self.level - cfg.appearance_drop and not vouched:
             return conf, (f"appearance fell to {app:.2f} from a recent {self.level:.2f} (occluded?) without a "
                           "moving blob centred there")
         if self.moving and c.off_motion is not None and c.off_motion > cfg.max_off_motion * self.size:

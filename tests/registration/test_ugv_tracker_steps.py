@@ -271,6 +271,14 @@ def test_a_strong_match_may_jump_where_no_background_frame_saw_it() -> None:
     assert c.motion == 0.0 and "jumps 28 canvas px from the prediction without a moving blob" in why
     c, why = verdict(seen=False, config=UgvTrackerConfig(strong_appearance=0.999))
     assert c.motion is None and "jumps 28 canvas px" in why
+    # below the recent level (level - appearance_drop = 0.999): unseen, a strong match still
+    # stands in for the moving blob (a vehicle coming out from under a crown); a weak one does not
+    tr.levels.extend([1.0, 1.0, 1.0])
+    c, why = verdict(seen=False, config=UgvTrackerConfig(appearance_drop=0.001, max_jump=5.0))
+    assert c.appearance < 0.999 and why == ""
+    c, why = verdict(seen=False, config=UgvTrackerConfig(appearance_drop=0.001, max_jump=5.0,
+                                                         strong_appearance=0.999))
+    assert "appearance fell to" in why
 
 
 def test_a_cast_shadow_is_not_foreground() -> None:
