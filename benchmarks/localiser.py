@@ -32,7 +32,8 @@ Methods, all seeded with the same true box in frame 0:
   the frame counts as not ok.
 
 Per sequence, the registration's error on each usable consecutive pair against the true
-homography (median distance over a 5x5 grid of frame points). Per method and sequence: share of frames whose position lies inside the true box (the
+homography (``registration.corner_error_px``: the mean distance of the four mapped frame
+corners). Per method and sequence: share of frames whose position lies inside the true box (the
 frames after the seed with the vehicle's centre in view; the simulated camera does not always
 keep up), median centre error (px), share of frames reported ok, the share
 of *ok* frames whose position is off the vehicle (outside the true box), and the largest
@@ -63,7 +64,7 @@ sys.path.insert(0, str(ROOT))
 
 from registration.chain import register_sequence  # noqa: E402
 from registration.config import SequenceConfig  # noqa: E402
-from registration.geometry import compose, invert  # noqa: E402
+from registration.geometry import compose, corner_error_px, invert  # noqa: E402
 from registration.localise import UgvObservation  # noqa: E402
 from registration.ugv_physics import GroundScale, UgvPhysics  # noqa: E402
 from registration.ugv_tracker import UgvSeed, UgvTrackerConfig, available_appearance, track_ugv  # noqa: E402
@@ -293,12 +294,10 @@ def register(seq: SimSequence) -> tuple[Callable[[str, str], NDArray[np.float64]
                                                                          auto_motion_model=False))
     cons = reg.consecutive()
     H_reg = {(lk.ref, lk.cur): lk.result.H_ref_from_cur for lk in cons if lk.result.usable}
-    # each usable pair's error: the median over a 5x5 grid of frame points of the distance
-    # between where its homography and the true one map them (frame px)
+    # each usable pair's error against the true homography: the toolkit's corner error (the
+    # mean distance of the four mapped frame corners, frame px)
     w, h = seq.config.width, seq.config.height
-    grid = np.array([[x, y] for x in np.linspace(0, w - 1, 5) for y in np.linspace(0, h - 1, 5)])
-    errs = np.array([np.median(np.linalg.norm(apply_homography(H, grid) - apply_homography(seq.true_H(a, b), grid),
-                                              axis=1)) for (a, b), H in H_reg.items()])
+    errs = np.array([corner_error_px(H, seq.true_H(a, b), w, h) for (a, b), H in H_reg.items()])
     info = {"register_s": round(time.perf_counter() - t0, 1), "registration_pairs": len(cons),
             "registration_ok_pairs": len(H_reg),
             "registration_error_px_median_p90_max": [round(float(np.percentile(errs, q)), 2) for q in (50, 90, 100)]

@@ -19,6 +19,9 @@ once per frame in a sequence, see :func:`register_prepared`):
    :mod:`registration.motion` for when that is the exact model), then guided matching
    (re-match within ``guided_radius_px`` of the first model's prediction) and a second
    estimate when it finds more inliers; with a prior ``H_init`` the search starts there;
+   where the inliers cluster in less than ``affine_below_coverage`` of the frame, their
+   least-squares affine replaces the homography unless an F-test bears out its perspective
+   terms (``_affine_when_clustered``), and the refinement re-fits the affine;
 7. back to full resolution by conjugating with the resize (``geometry.to_full_resolution``);
 8. refinement (:mod:`registration.refine`): LK of the inliers at full resolution
    (default) or pyramid ECC, accepted only when it stays close to the feature estimate;
@@ -34,6 +37,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import scipy.stats
 from numpy.typing import NDArray
 
 from registration.config import RegistrationConfig
@@ -249,15 +253,12 @@ def register_prepared(ref: PreparedFrame, cur: PreparedFrame, config: Registrati
     # moving vehicle instead): equalising local contrast (CLAHE) finds keypoints there, but
     # noisier ones, so it is the second attempt, not the first; the better of the two is kept.
     second = _estimate_subset_first(ref, cur, cfg, H_init, True, {**details, "first_attempt": first.reason}, t0)
-    if _STATUS_RANK[second.status] > _STATUS_RANK[first.status] or (
+    if second.status.rank > first.status.rank or (
             second.status == first.status != PairStatus.FAILED and second.n_inliers > first.n_inliers):
         return second
     if first.status == PairStatus.FAILED:
         return dataclasses.replace(first, reason=f"{first.reason} (also with CLAHE: {second.reason})")
     return first
-
-
-_STATUS_RANK = {PairStatus.FAILED: 0, PairStatus.WEAK: 1, PairStatus.OK: 2}
 
 
 def _estimate_subset_first(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig,
@@ -275,6 +276,44 @@ def _estimate_subset_first(ref: PreparedFrame, cur: PreparedFrame, cfg: Registra
         details = {**details, "subset_attempt": quick.reason or f"{quick.n_inliers} inliers < "
                    f"{cfg.match_subset_min_inliers} among the strongest {n} keypoints"}
     return _estimate(ref, cur, cfg, H_init, use_clahe, details, t0, None)
+
+
+def _affine_when_clustered(src: NDArray[np.float32], dst: NDArray[np.float32], size: tuple[int, int],
+                           cfg: RegistrationConfig, details: dict[str, Any]) -> NDArray[np.float64] | None:
+    """The least-squares affine of the inliers, where they cluster and the homography's
+    perspective terms are not borne out by them.
+
+    A homography's two perspective terms are fixed by how the inliers' displacements change
+    across the frame; where the inliers cover a small part of it (a dark shadow over the rest,
+    water, a bare field), those terms fit the noise and the frame's far corners swing by
+    pixels. Consecutive frames of a drone video differ by almost an affine map. So where the
+    inliers' convex hull covers less than ``affine_below_coverage`` of the current frame, the
+    least-squares affine and homography of the same inliers are compared by the F-test of
+    nested models: the affine is kept unless the homography's two extra parameters lower the
+    residual sum of squares significantly (``affine_significance``). Real perspective within
+    the inliers is then kept, noise is not. (By hand: OpenCV's ``estimateAffine2D`` would run a
+    robust estimator again over points already inliers, and has no model-selection test.)"""
+    wc, hc = size
+    n = len(src)
+    hull = cv2.convexHull(src.reshape(-1, 1, 2))
+    coverage = float(cv2.contourArea(hull)) / float(wc * hc)
+    if coverage >= cfg.affine_below_coverage or n < 10:
+        return None
+    s64, d64 = src.astype(np.float64), dst.astype(np.float64)
+    rows = np.hstack([s64, np.ones((n, 1))])
+    sol, *_ = np.linalg.lstsq(rows, d64, rcond=None)
+    A = np.vstack([sol.T, [0.0, 0.0, 1.0]])
+    H_ls, _ = cv2.findHomography(src, dst, 0)  # least squares over the inliers, refined by LM
+    rss_a = float(np.sum((rows @ sol - d64) ** 2))
+    rss_h = float(np.sum((apply_homography(H_ls, s64) - d64) ** 2)) if H_ls is not None else rss_a
+    dof = 2 * n - 8
+    f = ((rss_a - rss_h) / 2.0) / max(rss_h / dof, 1e-12)
+    p = float(scipy.stats.f.sf(max(f, 0.0), 2, dof))
+    keep = p >= cfg.affine_significance
+    details["clustered_inliers"] = (f"inliers cover {coverage:.2f} of the frame < {cfg.affine_below_coverage}: "
+                                    f"the homography's perspective terms lower the residual by F = {f:.2f} "
+                                    f"(p = {p:.3g}) -> " + ("affine" if keep else "homography kept (real perspective)"))
+    return A if keep else None
 
 
 def _estimate(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig, H_init: NDArray[np.float64] | None,
@@ -340,6 +379,11 @@ def _estimate(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig, H
         return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if n_inliers else float("inf")
 
     rmse_work = inlier_rmse(H_work)
+    if cfg.model == "homography" and cfg.affine_below_coverage > 0 and n_inliers >= 6:
+        H_aff = _affine_when_clustered(src[inliers], dst[inliers], (w_cur.shape[1], w_cur.shape[0]), cfg, details)
+        if H_aff is not None:
+            H_work, rmse_work = H_aff, inlier_rmse(H_aff)
+            cfg = dataclasses.replace(cfg, model="affine")  # the refinement re-fits the same model
     H_full = to_full_resolution(H_work, s_ref, s_cur)
     if cfg.refine == "ecc" and n_inliers >= q.min_inliers_failed:
         H_ecc, info = refine_ecc(ref.work, w_cur, H_work, ref.keep, cur.keep, cfg)

@@ -52,6 +52,11 @@ class PairStatus(StrEnum):
     WEAK = "weak"
     FAILED = "failed"
 
+    @property
+    def rank(self) -> int:
+        """2 ok, 1 weak, 0 failed: which of two attempts at a pair is the better."""
+        return {"ok": 2, "weak": 1, "failed": 0}[self.value]
+
 
 @dataclass(frozen=True)
 class GeometryCheck:

@@ -104,7 +104,7 @@ def test_ray_run_equals_the_local_run_even_when_a_worker_dies(tiny_run: Path, tm
 
     watcher = threading.Thread(target=watch)
     watcher.start()
-    out, err = proc.communicate(timeout=600)
+    out, err = proc.communicate(timeout=1500)  # a hang guard, not a timing: a loaded machine takes 10 min
     watcher.join()
     assert killed, "no plan_cudav task was seen"
     assert proc.returncode == 0, out[-3000:] + err[-3000:]
