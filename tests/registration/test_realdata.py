@@ -100,6 +100,49 @@ def test_a_weak_pair_in_deep_shadow_is_registered_again_on_clahe_frames() -> Non
     np.testing.assert_allclose(res.H_ref_from_cur[:2, 2], [20.0, 8.0], atol=0.1)
 
 
+def _clustered_pair(H_true: np.ndarray, frac: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 640x480 crop of a real Brighton photo and the same ground seen through ``H_true``
+    (ref px <- cur px), both flat dark outside a top-left window of ``frac`` of the frame (a
+    canopy shadow or water with no keypoints)."""
+    import cv2
+
+    _images(BRIGHTON)
+    g = cv2.resize(read_rgb(BRIGHTON / "DJI_0025.JPG"), (1000, 562), interpolation=cv2.INTER_AREA)
+    at = np.array([[1.0, 0, 60], [0, 1.0, 40], [0, 0, 1]])  # ref px -> photo px
+    a = cv2.warpPerspective(g, at, (640, 480), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    b = cv2.warpPerspective(g, at @ H_true, (640, 480), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    side = np.sqrt(frac)
+    for im in (a, b):
+        keep = np.zeros(im.shape[:2], bool)
+        keep[:int(480 * side), :int(640 * side)] = True
+        im[~keep] = 25
+    return a, b
+
+
+def test_clustered_inliers_take_the_affine_and_keep_the_corners() -> None:
+    """Where the inliers cover a fifth of the frame, the homography's perspective terms fit
+    noise and the far corners swing (measured 1.52 px corner error); the affine of the same
+    inliers fits them as well and is kept (0.39 px). Where the perspective is real within
+    the inliers, the affine fits them worse and the homography stays."""
+    from registration.geometry import corner_error_px
+
+    th = np.deg2rad(1.0)
+    rigid = np.array([[np.cos(th), -np.sin(th), 14.0], [np.sin(th), np.cos(th), 6.0], [0, 0, 1]])
+    a, b = _clustered_pair(rigid, 0.2)
+    plain = register_pair(a, b, config=RegistrationConfig(affine_below_coverage=0))
+    res = register_pair(a, b)
+    assert plain.ok and res.ok, (plain.reason, res.reason)
+    assert "clustered_inliers" not in plain.details
+    assert res.details["clustered_inliers"].endswith("-> affine") and "+affine" in res.method
+    e_plain, e_res = (corner_error_px(r.H_ref_from_cur, rigid, 640, 480) for r in (plain, res))
+    assert e_res < 0.6 and e_res < 0.5 * e_plain, (e_res, e_plain)
+    tilted = rigid @ np.array([[1, 0, 0], [0, 1, 0], [4e-4, 2e-4, 1.0]])
+    a, b = _clustered_pair(tilted, 0.2)
+    res = register_pair(a, b)
+    assert res.ok and "homography kept" in res.details["clustered_inliers"], res.details.get("clustered_inliers")
+    assert corner_error_px(res.H_ref_from_cur, tilted, 640, 480) < 2.0
+
+
 def test_brighton_affine_model_closes_a_low_overlap_triple_more_consistently() -> None:
     """DJI_0019, DJI_0020, DJI_0021 (forest line, ~14 m per photo): (t, t+2) overlaps
     ~27 % and its matches sit on the road in one corner of the strip. The gimbal holds
@@ -117,7 +160,8 @@ def test_brighton_affine_model_closes_a_low_overlap_triple_more_consistently() -
     size = (imgs[0].shape[1], imgs[0].shape[0])
     cycle = {}
     for model in ("affine", "homography"):
-        cfg = dataclasses.replace(CFG, model=model)
+        # the homography as such: not the affine its clustered inliers would take
+        cfg = dataclasses.replace(CFG, model=model, affine_below_coverage=0)
         ab, bc, ac = (register_pair(imgs[i], imgs[j], config=cfg) for i, j in ((0, 1), (1, 2), (0, 2)))
         assert ab.ok and bc.ok and ac.usable, (ab.reason, bc.reason, ac.reason)
         cycle[model] = cycle_error_overlap_px(ab.H_ref_from_cur, bc.H_ref_from_cur, ac.H_ref_from_cur, size, size)
