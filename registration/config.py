@@ -82,7 +82,7 @@ class RegistrationConfig:
     ransac_thresh_px: float = field(default=3.0, metadata=_help("inlier threshold of the robust estimator (working px)"))
     max_iters: int = field(default=10000, metadata=_help("robust estimator iterations"))
     confidence: float = field(default=0.9999, metadata=_help("robust estimator confidence"))
-    affine_below_coverage: float = field(default=0.5, metadata=_help("where the homography's inliers cover less than this share of the current frame (their convex hull), the affine of the same inliers is kept instead unless the perspective terms are borne out by them (affine_significance): the perspective terms are then fixed by noise and the far corners swing by pixels (0: never)"))
+    affine_below_coverage: float = field(default=0.5, metadata=_help("where the homography's inliers cover less than this share of the current frame (their convex hull), the affine of the same inliers is kept instead (not with estimator rho) unless the perspective terms are borne out by them (affine_significance): the perspective terms are then fixed by noise and the far corners swing by pixels (0: never)"))
     affine_significance: float = field(default=0.01, metadata=_help("the affine of clustered inliers is kept unless the homography's two perspective terms lower their residual with an F-test p-value below this"))
     clahe: bool = field(default=False, metadata=_help("always equalise local contrast (CLAHE) before feature detection"))
     clahe_weak: bool = field(default=True, metadata=_help("a pair that is only weak is registered again on CLAHE-equalised frames and the better result kept: a dark shadow over part of a frame leaves few keypoints on the ground there, and the few inliers may then lie on a large moving vehicle (on a 150 px close-up in the canopy shadow, benchmarks/localiser.py development seed 1, the largest pair error fell from 35.9 to 4.6 px, with all 199 pairs ok)"))
@@ -130,10 +130,12 @@ class RegistrationConfig:
         if self.model == "affine" and self.estimator == "rho":
             raise ConfigError("estimator 'rho' has no affine variant in OpenCV.", key="estimator",
                               fix="use estimator: magsac or ransac with model: affine")
-        if not 0 <= self.affine_below_coverage <= 1 or not 0 < self.affine_significance < 1:
-            raise ConfigError(f"affine_below_coverage {self.affine_below_coverage} must lie in [0, 1] and "
-                              f"affine_significance {self.affine_significance} in (0, 1).",
+        if not 0 <= self.affine_below_coverage <= 1:
+            raise ConfigError(f"affine_below_coverage {self.affine_below_coverage} must lie in [0, 1].",
                               key="affine_below_coverage", fix="e.g. affine_below_coverage: 0.5 (0: never)")
+        if not 0 < self.affine_significance < 1:
+            raise ConfigError(f"affine_significance {self.affine_significance} must lie in (0, 1).",
+                              key="affine_significance", fix="e.g. affine_significance: 0.01")
         if self.match_subset < 0:
             raise ConfigError(f"match_subset {self.match_subset} must be >= 0.", key="match_subset", fix="use 0 for all")
         if self.lk_points < 8 or self.lk_window < 5 or self.lk_levels < 0:

@@ -379,7 +379,8 @@ def _estimate(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig, H
         return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if n_inliers else float("inf")
 
     rmse_work = inlier_rmse(H_work)
-    if cfg.model == "homography" and cfg.affine_below_coverage > 0 and n_inliers >= 6:
+    # (not with estimator rho: OpenCV has no affine variant of it for the refinement's re-fit)
+    if cfg.model == "homography" and cfg.affine_below_coverage > 0 and cfg.estimator != "rho":
         H_aff = _affine_when_clustered(src[inliers], dst[inliers], (w_cur.shape[1], w_cur.shape[0]), cfg, details)
         if H_aff is not None:
             H_work, rmse_work = H_aff, inlier_rmse(H_aff)

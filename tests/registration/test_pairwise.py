@@ -151,6 +151,10 @@ def test_config_rejects_unknown_keys_and_bad_values() -> None:
         from_dict(RegistrationConfig, {"detectr": "sift"})
     with pytest.raises(ConfigError):
         RegistrationConfig(ratio=1.5)
+    with pytest.raises(ConfigError, match="affine_below_coverage 1.5 must lie in"):
+        RegistrationConfig(affine_below_coverage=1.5)
+    with pytest.raises(ConfigError, match="affine_significance 0 must lie in"):
+        RegistrationConfig(affine_significance=0)
     cfg = from_dict(RegistrationConfig, {"detector": "sift", "quality": {"min_inliers_ok": 80}})
     assert cfg.quality.min_inliers_ok == 80 and cfg.hash != RegistrationConfig().hash
 

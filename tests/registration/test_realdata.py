@@ -136,6 +136,9 @@ def test_clustered_inliers_take_the_affine_and_keep_the_corners() -> None:
     assert res.details["clustered_inliers"].endswith("-> affine") and "+affine" in res.method
     e_plain, e_res = (corner_error_px(r.H_ref_from_cur, rigid, 640, 480) for r in (plain, res))
     assert e_res < 0.6 and e_res < 0.5 * e_plain, (e_res, e_plain)
+    # estimator rho has no affine variant: the rule stands aside, the homography is kept
+    rho = register_pair(a, b, config=RegistrationConfig(estimator="rho"))
+    assert rho.usable and "clustered_inliers" not in rho.details and "+affine" not in rho.method
     tilted = rigid @ np.array([[1, 0, 0], [0, 1, 0], [4e-4, 2e-4, 1.0]])
     a, b = _clustered_pair(tilted, 0.2)
     res = register_pair(a, b)
