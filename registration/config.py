@@ -84,6 +84,7 @@ class RegistrationConfig:
     confidence: float = field(default=0.9999, metadata=_help("robust estimator confidence"))
     affine_below_coverage: float = field(default=0.5, metadata=_help("where the homography's inliers cover less than this share of the current frame (their convex hull), the affine of the same inliers is kept instead (not with estimator rho) unless the perspective terms are borne out by them (affine_significance): the perspective terms are then fixed by noise and the far corners swing by pixels (0: never)"))
     affine_significance: float = field(default=0.01, metadata=_help("the affine of clustered inliers is kept unless the homography's two perspective terms lower their residual with an F-test p-value below this"))
+    mover_max_area: float = field(default=0.1, metadata=_help("a minority of the inliers (at least 4, at most 30 %) that the homography of the others cannot explain, within this share of the current frame (their convex hull), is an object moving over the ground (a close-up vehicle) and is dropped before the homography is re-fitted on the others: a homography can bend to take a compact cluster in beside the ground, where its inliers cover part of the frame, and its far corners then swing by tens of pixels (0: never)"))
     clahe: bool = field(default=False, metadata=_help("always equalise local contrast (CLAHE) before feature detection"))
     clahe_weak: bool = field(default=True, metadata=_help("a pair that is only weak is registered again on CLAHE-equalised frames and the better result kept: a dark shadow over part of a frame leaves few keypoints on the ground there, and the few inliers may then lie on a large moving vehicle (on a 150 px close-up in the canopy shadow, benchmarks/localiser.py development seed 1, the largest pair error fell from 35.9 to 4.6 px, with all 199 pairs ok)"))
     clahe_below: float = field(default=12.0, metadata=_help("CLAHE is applied to both frames of a pair when either one's fine-scale contrast (grey std of the image minus its Gaussian blur, sigma 4 working px) is below this; low-contrast terrain such as bare fields and NIR then yields keypoints. 0: never automatically"))
@@ -133,6 +134,9 @@ class RegistrationConfig:
         if not 0 <= self.affine_below_coverage <= 1:
             raise ConfigError(f"affine_below_coverage {self.affine_below_coverage} must lie in [0, 1].",
                               key="affine_below_coverage", fix="e.g. affine_below_coverage: 0.5 (0: never)")
+        if not 0 <= self.mover_max_area <= 1:
+            raise ConfigError(f"mover_max_area {self.mover_max_area} must lie in [0, 1].",
+                              key="mover_max_area", fix="e.g. mover_max_area: 0.1 (0: never)")
         if not 0 < self.affine_significance < 1:
             raise ConfigError(f"affine_significance {self.affine_significance} must lie in (0, 1).",
                               key="affine_significance", fix="e.g. affine_significance: 0.01")

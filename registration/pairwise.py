@@ -21,7 +21,9 @@ once per frame in a sequence, see :func:`register_prepared`):
    estimate when it finds more inliers; with a prior ``H_init`` the search starts there;
    where the inliers cluster in less than ``affine_below_coverage`` of the frame, their
    least-squares affine replaces the homography unless an F-test bears out its perspective
-   terms (``_affine_when_clustered``), and the refinement re-fits the affine;
+   terms (``_affine_when_clustered``), and the refinement re-fits the affine; before that,
+   a compact minority of the inliers that the homography of the others cannot explain (a
+   close-up vehicle) is dropped and the homography re-fitted (``_drop_movers``);
 7. back to full resolution by conjugating with the resize (``geometry.to_full_resolution``);
 8. refinement (:mod:`registration.refine`): LK of the inliers at full resolution
    (default) or pyramid ECC, accepted only when it stays close to the feature estimate;
@@ -40,7 +42,7 @@ import numpy as np
 import scipy.stats
 from numpy.typing import NDArray
 
-from registration.config import RegistrationConfig
+from registration.config import MotionModel, RegistrationConfig
 from registration.features import (
     FEATURES,
     FeatureCache,
@@ -55,7 +57,7 @@ from registration.features import (
     working_scale_for,
 )
 from registration.fit import fit_model
-from registration.geometry import invert, to_full_resolution, to_working_resolution
+from registration.geometry import compose, invert, to_full_resolution, to_working_resolution
 from registration.quality import PairStatus, check_geometry, judge
 from registration.refine import refine_ecc, refine_lk
 from scenes.coords import apply_homography
@@ -278,10 +280,68 @@ def _estimate_subset_first(ref: PreparedFrame, cur: PreparedFrame, cfg: Registra
     return _estimate(ref, cur, cfg, H_init, use_clahe, details, t0, None)
 
 
+_MOVERS_MAX_SHARE = 0.3  # movers are a minority of the inliers: the ground is the dominant motion
+
+
+def _drop_movers(src: NDArray[np.float32], dst: NDArray[np.float32], inliers: NDArray[np.bool_],
+                 size: tuple[int, int], cfg: RegistrationConfig,
+                 details: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.bool_]] | None:
+    """The homography of the ground without a compact cluster of inliers that moves apart
+    from it (a close-up vehicle), or None where there is none.
+
+    A homography has two degrees of freedom more than the ground's motion between video
+    frames needs. Where the inliers cover part of the frame (canopy shadow over the rest),
+    the robust estimator can spend them on taking in a vehicle's keypoints beside the
+    ground's: every point then lies within the inlier threshold, and the frame's far corners
+    swing by tens of pixels (on a 150 px close-up, four dozen consecutive pairs 20-29 px off
+    with 9-18 of ~100 inliers on the vehicle). An affine cannot bend that way, so the
+    inliers that a robust (least-median) affine of them puts beyond the inlier threshold are
+    the candidates; they are movers when they are a minority (at most 30 %), lie within
+    ``mover_max_area`` of the frame, and the least-squares homography of the other inliers
+    cannot explain them either (beyond the threshold): real perspective over the frame is
+    explained by the others' homography, a moving object is not. (By hand: OpenCV's robust
+    estimators give one consensus set, with no test of whether a part of it moves apart.)"""
+    n = int(inliers.sum())
+    if n < 20:
+        return None
+    s, d = src[inliers], dst[inliers]
+    A, _ = cv2.estimateAffine2D(s, d, method=cv2.LMEDS)
+    if A is None:
+        return None
+    thr = cfg.ransac_thresh_px
+    cand = np.linalg.norm(s @ A[:, :2].T.astype(np.float32) + A[:, 2].astype(np.float32) - d, axis=1) > thr
+    if not 4 <= int(cand.sum()) <= _MOVERS_MAX_SHARE * n:
+        return None
+    H_rest, _ = cv2.findHomography(s[~cand], d[~cand], 0)
+    if H_rest is None:
+        return None
+    movers = np.zeros(n, bool)
+    movers[cand] = np.linalg.norm(apply_homography(H_rest, s[cand].astype(np.float64)) - d[cand], axis=1) > thr
+    k = int(movers.sum())
+    if k < 4:
+        return None
+    area = float(cv2.contourArea(cv2.convexHull(s[movers].reshape(-1, 1, 2)))) / float(size[0] * size[1])
+    if area > cfg.mover_max_area:
+        return None
+    if k < int(cand.sum()):
+        H_rest, _ = cv2.findHomography(s[~movers], d[~movers], 0)
+        if H_rest is None:
+            return None
+    res = np.linalg.norm(apply_homography(H_rest, s[movers].astype(np.float64)) - d[movers], axis=1)
+    details["movers"] = (f"{k} of {n} inliers, within {area:.3f} of the frame, move apart from the others "
+                         f"(median {float(np.median(res)):.1f} working px off their homography): dropped, "
+                         "homography re-fitted")
+    keep = inliers.copy()
+    keep[np.flatnonzero(inliers)[movers]] = False
+    return compose(H_rest), keep
+
+
 def _affine_when_clustered(src: NDArray[np.float32], dst: NDArray[np.float32], size: tuple[int, int],
-                           cfg: RegistrationConfig, details: dict[str, Any]) -> NDArray[np.float64] | None:
-    """The least-squares affine of the inliers, where they cluster and the homography's
-    perspective terms are not borne out by them.
+                           cfg: RegistrationConfig,
+                           details: dict[str, Any]) -> tuple[NDArray[np.float64], MotionModel] | None:
+    """Where the inliers cluster: their least-squares affine, or their least-squares
+    homography where its perspective terms are borne out by them (None where they do not
+    cluster).
 
     A homography's two perspective terms are fixed by how the inliers' displacements change
     across the frame; where the inliers cover a small part of it (a dark shadow over the rest,
@@ -291,7 +351,10 @@ def _affine_when_clustered(src: NDArray[np.float32], dst: NDArray[np.float32], s
     least-squares affine and homography of the same inliers are compared by the F-test of
     nested models: the affine is kept unless the homography's two extra parameters lower the
     residual sum of squares significantly (``affine_significance``). Real perspective within
-    the inliers is then kept, noise is not. (By hand: OpenCV's ``estimateAffine2D`` would run a
+    the inliers is then kept, noise is not. Either way the model is the least-squares fit of
+    the inliers, not the robust estimator's: MAGSAC's sigma-weighted model of clustered
+    inliers can lie 10-17 px off at the corners where their least-squares homography is
+    1.2-1.5 px off (150 px close-up, development seed 3). (By hand: OpenCV's ``estimateAffine2D`` would run a
     robust estimator again over points already inliers, and has no model-selection test.)"""
     wc, hc = size
     n = len(src)
@@ -309,11 +372,12 @@ def _affine_when_clustered(src: NDArray[np.float32], dst: NDArray[np.float32], s
     dof = 2 * n - 8
     f = ((rss_a - rss_h) / 2.0) / max(rss_h / dof, 1e-12)
     p = float(scipy.stats.f.sf(max(f, 0.0), 2, dof))
-    keep = p >= cfg.affine_significance
+    keep = p >= cfg.affine_significance or H_ls is None
     details["clustered_inliers"] = (f"inliers cover {coverage:.2f} of the frame < {cfg.affine_below_coverage}: "
                                     f"the homography's perspective terms lower the residual by F = {f:.2f} "
-                                    f"(p = {p:.3g}) -> " + ("affine" if keep else "homography kept (real perspective)"))
-    return A if keep else None
+                                    f"(p = {p:.3g}) -> " + ("affine" if keep else
+                                                            "their least-squares homography (real perspective)"))
+    return (A, "affine") if keep else (compose(H_ls), "homography")
 
 
 def _estimate(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig, H_init: NDArray[np.float64] | None,
@@ -378,13 +442,20 @@ def _estimate(ref: PreparedFrame, cur: PreparedFrame, cfg: RegistrationConfig, H
         r = apply_homography(H, src[inliers]) - dst[inliers]
         return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))) if n_inliers else float("inf")
 
+    if cfg.model == "homography" and cfg.mover_max_area > 0:
+        dropped = _drop_movers(src, dst, inliers, (w_cur.shape[1], w_cur.shape[0]), cfg, details)
+        if dropped is not None:
+            H_work, inliers = dropped
+            n_inliers = int(inliers.sum())
+            figures.update(n_inliers=n_inliers, inlier_ratio=n_inliers / n_matches)
     rmse_work = inlier_rmse(H_work)
     # (not with estimator rho: OpenCV has no affine variant of it for the refinement's re-fit)
     if cfg.model == "homography" and cfg.affine_below_coverage > 0 and cfg.estimator != "rho":
-        H_aff = _affine_when_clustered(src[inliers], dst[inliers], (w_cur.shape[1], w_cur.shape[0]), cfg, details)
-        if H_aff is not None:
-            H_work, rmse_work = H_aff, inlier_rmse(H_aff)
-            cfg = dataclasses.replace(cfg, model="affine")  # the refinement re-fits the same model
+        chosen = _affine_when_clustered(src[inliers], dst[inliers], (w_cur.shape[1], w_cur.shape[0]), cfg, details)
+        if chosen is not None:
+            H_work, model = chosen
+            rmse_work = inlier_rmse(H_work)
+            cfg = dataclasses.replace(cfg, model=model)  # the refinement re-fits the same model
     H_full = to_full_resolution(H_work, s_ref, s_cur)
     if cfg.refine == "ecc" and n_inliers >= q.min_inliers_failed:
         H_ecc, info = refine_ecc(ref.work, w_cur, H_work, ref.keep, cur.keep, cfg)

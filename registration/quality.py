@@ -55,7 +55,10 @@ class PairStatus(StrEnum):
     @property
     def rank(self) -> int:
         """2 ok, 1 weak, 0 failed: which of two attempts at a pair is the better."""
-        return {"ok": 2, "weak": 1, "failed": 0}[self.value]
+        return _RANK[self.value]
+
+
+_RANK = {"ok": 2, "weak": 1, "failed": 0}
 
 
 @dataclass(frozen=True)

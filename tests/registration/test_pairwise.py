@@ -155,6 +155,8 @@ def test_config_rejects_unknown_keys_and_bad_values() -> None:
         RegistrationConfig(affine_below_coverage=1.5)
     with pytest.raises(ConfigError, match="affine_significance 0 must lie in"):
         RegistrationConfig(affine_significance=0)
+    with pytest.raises(ConfigError, match="mover_max_area -0.1 must lie in"):
+        RegistrationConfig(mover_max_area=-0.1)
     cfg = from_dict(RegistrationConfig, {"detector": "sift", "quality": {"min_inliers_ok": 80}})
     assert cfg.quality.min_inliers_ok == 80 and cfg.hash != RegistrationConfig().hash
 
@@ -284,3 +286,53 @@ def test_torch_and_opencv_matchers_give_the_same_matches(texture: np.ndarray, mo
     d1, i1 = pw.knn2(d_cur, d_ref[:1], torch_cfg)
     assert np.all(np.isinf(d1[:, 1])) and np.all(i1[:, 0] == 0)
     assert len(pw.match(d_ref[:1], d_cur, torch_cfg)[0]) == 0
+
+
+def _points(rng: np.random.Generator, n: int, x: tuple[float, float], y: tuple[float, float]) -> np.ndarray:
+    return np.column_stack([rng.uniform(*x, n), rng.uniform(*y, n)]).astype(np.float32)
+
+
+def _mapped(H: np.ndarray, pts: np.ndarray, rng: np.random.Generator, shift: tuple[float, float] = (0.0, 0.0),
+            noise: float = 0.4) -> np.ndarray:
+    from scenes.coords import apply_homography
+
+    out = apply_homography(H, pts.astype(np.float64)) + np.asarray(shift) + rng.normal(0, noise, pts.shape)
+    return out.astype(np.float32)
+
+
+def test_a_compact_cluster_moving_apart_from_the_ground_is_dropped_from_the_inliers() -> None:
+    """The layout of the 150 px close-up's bad pairs (development seed 3: ~100 inliers in a
+    third of the frame, 9-18 of them on the vehicle, which moved 10-15 working px against the
+    ground): the vehicle's points are dropped and the homography of the rest is the ground's.
+    Real perspective over the frame, or the same count of off points scattered over it
+    (parallax, not one object), drops nothing."""
+    from registration.pairwise import _drop_movers
+
+    rng = np.random.default_rng(3)
+    size = (800, 450)
+    th = np.deg2rad(0.8)
+    T = np.array([[np.cos(th), -np.sin(th), 9.0], [np.sin(th), np.cos(th), 4.0], [0, 0, 1]])
+    ground = _points(rng, 90, (0, 420), (0, 260))
+    car = _points(rng, 12, (300, 360), (190, 240))
+    src = np.vstack([ground, car])
+    dst = np.vstack([_mapped(T, ground, rng), _mapped(T, car, rng, shift=(11.0, -3.0))])
+    details: dict = {}
+    out = _drop_movers(src, dst, np.ones(len(src), bool), size, RegistrationConfig(), details)
+    assert out is not None, details
+    H, keep = out
+    assert keep[:90].all() and not keep[90:].any()
+    assert "12 of 102 inliers" in details["movers"]
+    import cv2
+
+    bent, _ = cv2.findHomography(src, dst, 0)  # all of them: the homography bends to take the car in
+    e_rest, e_all = corner_error_px(H, T, *size), corner_error_px(bent, T, *size)
+    assert e_rest < 1.5 and e_rest < 0.2 * e_all, (e_rest, e_all)
+    # real perspective over the whole frame: the others' homography explains every point
+    tilt = T @ np.array([[1, 0, 0], [0, 1, 0], [2e-4, 1e-4, 1.0]])
+    wide = _points(rng, 300, (0, 800), (0, 450))
+    assert _drop_movers(wide, _mapped(tilt, wide, rng), np.ones(300, bool), size, RegistrationConfig(), {}) is None
+    # as many off points, scattered over the frame instead of on one object
+    scattered = _points(rng, 12, (0, 420), (0, 260))
+    src = np.vstack([ground, scattered])
+    dst = np.vstack([_mapped(T, ground, rng), _mapped(T, scattered, rng, shift=(11.0, -3.0))])
+    assert _drop_movers(src, dst, np.ones(len(src), bool), size, RegistrationConfig(), {}) is None

@@ -142,7 +142,7 @@ def test_clustered_inliers_take_the_affine_and_keep_the_corners() -> None:
     tilted = rigid @ np.array([[1, 0, 0], [0, 1, 0], [4e-4, 2e-4, 1.0]])
     a, b = _clustered_pair(tilted, 0.2)
     res = register_pair(a, b)
-    assert res.ok and "homography kept" in res.details["clustered_inliers"], res.details.get("clustered_inliers")
+    assert res.ok and "least-squares homography" in res.details["clustered_inliers"], res.details.get("clustered_inliers")
     assert corner_error_px(res.H_ref_from_cur, tilted, 640, 480) < 2.0
 
 
