@@ -804,10 +804,13 @@ class UgvTracker:
     def follow_others(self, ev: _Evidence) -> None:
         """Move every other vehicle (:attr:`others`) to where its own template matches best
         (NCC at least ``min_appearance``) within half a vehicle size plus its speed of its
-        constant-velocity prediction, unless that is nearer the UGV's prediction (the UGV keeps
-        a doubtful match); its velocity is smoothed and kept to a vehicle's pace (a third of a
-        size a frame). An other not found coasts, slowing, and is forgotten after
-        ``others_unseen_frames`` or when it leaves the canvas.
+        constant-velocity prediction, unless that is nearer the UGV's prediction while the UGV
+        is tracked (the UGV keeps a doubtful match; a lost UGV's prediction is a guess, and a
+        follower that stops where the UGV was lost stays followed); its velocity is smoothed and kept to a vehicle's pace (a third of a
+        size a frame). An other not found, or off the canvas, coasts, slowing, and is forgotten
+        after ``others_unseen_frames``: the canvas jumps while a lost UGV is searched for under
+        the frame's centre, and a follower forgotten then was taken for the UGV when it came to
+        where the UGV had stopped (convoy development seed 1).
 
         Written here because the trackers we use follow one target: this is the multi-object
         part of identity (a look-alike that has been followed is not taken for the UGV when
@@ -818,12 +821,14 @@ class UgvTracker:
             reach = int(np.ceil(0.5 * ev.size + float(np.linalg.norm(o.vel))))
             found = None
             x, y, w, h = _box_at(guess, ev.bw, ev.bh)
+            app, where = 0.0, (0, 0)
             xa, ya = max(x - reach, 0), max(y - reach, 0)
-            win = ev.grey[ya:min(y + h + reach, self.C), xa:min(x + w + reach, self.C)].astype(np.float32)
-            app, where = _ncc_best(win, [o.template])
+            xb, yb = min(x + w + reach, self.C), min(y + h + reach, self.C)
+            if xb - xa >= w and yb - ya >= h:  # else off the canvas: not searched
+                app, where = _ncc_best(ev.grey[ya:yb, xa:xb].astype(np.float32), [o.template])
             if app >= self.cfg.min_appearance:
                 at = np.array([xa + where[0], ya + where[1]])
-                if float(np.linalg.norm(at - ev.pred)) >= float(np.linalg.norm(at - guess)):
+                if self.lost_for > 0 or float(np.linalg.norm(at - ev.pred)) >= float(np.linalg.norm(at - guess)):
                     found = at
             if found is not None:
                 v = 0.6 * o.vel + 0.4 * (found - o.pos)
@@ -834,7 +839,7 @@ class UgvTracker:
                     o.template = ev.grey[fy:fy + fh, fx:fx + fw].astype(np.float32)
             else:
                 o.pos, o.vel, o.unseen = guess, 0.8 * o.vel, o.unseen + 1
-            if o.unseen <= self.cfg.others_unseen_frames and bool(np.all((o.pos >= 0) & (o.pos < self.C))):
+            if o.unseen <= self.cfg.others_unseen_frames:
                 kept.append(o)
         self.others = kept
 

@@ -428,6 +428,39 @@ def test_a_followed_look_alike_is_never_taken_for_the_ugv() -> None:
     assert tr3.others == []
 
 
+def test_a_lost_ugv_keeps_following_a_look_alike_that_stops_at_its_prediction() -> None:
+    """Convoy development seed 1: the follower stopped where the UGV had been lost, and was
+    forgotten (it matched nearer the UGV's prediction than its own, and the canvas jumped to
+    the frame's centre for the search), then re-acquired as the UGV. A tracked UGV keeps a
+    doubtful match; a lost one's prediction is a guess, and the look-alike stays followed, on
+    the canvas or off it."""
+    tr, _ = _started(60, 60)
+    view = tr.to_canvas("f1", _two(60, 60, 100, 60))
+    tr.spawn_others(tr.evidence(view, tr.centre, _moving_at(tr, _centre(60, 60), _centre(100, 60)), None), "f1")
+    for t in range(1, 5):  # it drives down 4 px a frame, then stops
+        view = tr.to_canvas(f"f{t + 1}", _two(60, 60, 100, 60 + 4 * t))
+        tr.follow_others(tr.evidence(view, tr.centre, None, None))
+    (o,) = tr.others
+    stopped = o.pos.copy()
+    o.vel = np.array([0.0, 3.0])  # its constant-velocity guess runs on past where it stopped
+    view = tr.to_canvas("f6", _two(60, 60, 100, 76))
+    ev = tr.evidence(view, stopped.copy(), None, None)  # the UGV's prediction is on it
+    tr.follow_others(ev)
+    assert tr.others[0].unseen == 1  # tracked: the UGV keeps the doubtful match
+    tr.others[0].pos, tr.others[0].vel, tr.others[0].unseen = stopped.copy(), np.array([0.0, 3.0]), 0
+    tr.lost_for = 20
+    tr.follow_others(ev)
+    assert tr.others[0].unseen == 0
+    np.testing.assert_allclose(tr.others[0].pos, stopped, atol=1.0)
+    # the canvas jumps away (the search under the frame's centre): kept, coasting, not dropped
+    tr.others[0].pos = np.array([-3.0 * tr.size, 5.0])
+    tr.follow_others(ev)
+    assert len(tr.others) == 1 and tr.others[0].unseen == 1
+    for _ in range(tr.cfg.others_unseen_frames):
+        tr.follow_others(ev)
+    assert tr.others == []  # forgotten after others_unseen_frames
+
+
 def test_a_long_loss_searches_by_turns_under_the_frame_centre_and_where_the_coast_stopped() -> None:
     for mode, expect in (("both", ["centre", "parked", "centre"]), ("centre", ["centre"] * 3),
                          ("prediction", ["parked"] * 3)):
