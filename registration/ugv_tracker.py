@@ -821,7 +821,7 @@ class UgvTracker:
             reach = int(np.ceil(0.5 * ev.size + float(np.linalg.norm(o.vel))))
             found = None
             x, y, w, h = _box_at(guess, ev.bw, ev.bh)
-            app, where = 0.0, (0, 0)
+            app, where = 0.0, np.zeros(2)
             xa, ya = max(x - reach, 0), max(y - reach, 0)
             xb, yb = min(x + w + reach, self.C), min(y + h + reach, self.C)
             if xb - xa >= w and yb - ya >= h:  # else off the canvas: not searched
