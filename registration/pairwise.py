@@ -293,7 +293,7 @@ def _drop_movers(src: NDArray[np.float32], dst: NDArray[np.float32], inliers: ND
     frames needs. Where the inliers cover part of the frame (canopy shadow over the rest),
     the robust estimator can spend them on taking in a vehicle's keypoints beside the
     ground's: every point then lies within the inlier threshold, and the frame's far corners
-    swing by tens of pixels (on a 150 px close-up, four dozen consecutive pairs 20-29 px off
+    swing by tens of pixels (on a 150 px close-up, 22 pairs over 5 px and up to 29 px off,
     with 9-18 of ~100 inliers on the vehicle). An affine cannot bend that way, so the
     inliers that a robust (least-median) affine of them puts beyond the inlier threshold are
     the candidates; they are movers when they are a minority (at most 30 %), lie within
