@@ -346,7 +346,10 @@ class Trainer:
         for epoch in range(self.epoch + 1, self.cfg.train.epochs + 1):
             t0, c0 = time.perf_counter(), time.process_time()
             loss, lr = self._train_epoch(epoch)
-            miou, acc, ious = self._validate()
+            if epoch % self.cfg.train.val_every == 0 or epoch == self.cfg.train.epochs:
+                miou, acc, ious = self._validate()
+            else:
+                miou, acc, ious = None, None, {}
             self.history.append(EpochRecord(epoch, self.step, loss, lr, miou, acc,
                                             time.perf_counter() - t0, ious,
                                             time.process_time() - c0))
