@@ -150,9 +150,11 @@ class TrainConfig:
             fp32 on CPU (autocast is GPU-only).
         max_steps_per_epoch: cap for smoke tests (``None`` = all crops).
         keep_last: how many epoch checkpoints to keep (the best one is kept separately).
-        val_every: validate (and so choose the best checkpoint among) every this many
-            epochs and the last one; the rest train only. 1: every epoch. On 2 CPU cores
-            the demo's validation of 8 frames costs 8 s an epoch, a quarter of its training.
+        val_from: validate (and so choose the best checkpoint among) the epochs from this
+            one on; the earlier ones train only (the last epoch is always validated). 1:
+            every epoch. On 2 CPU cores the demo's validation of 8 frames costs 8 s an
+            epoch, a third of its training, and under a decaying learning rate the best
+            epoch is one of the last.
     """
 
     epochs: int = 20
@@ -174,7 +176,7 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None
     keep_last: int = 2
     progress: bool = True
-    val_every: int = 1
+    val_from: int = 1
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,7 @@ class SegmentationConfig:
         checks = [
             (t.epochs >= 1, "train.epochs", f"must be >= 1, got {t.epochs}"),
             (t.batch_size >= 1, "train.batch_size", f"must be >= 1, got {t.batch_size}"),
-            (t.val_every >= 1, "train.val_every", f"must be >= 1 (1: every epoch), got {t.val_every}"),
+            (t.val_from >= 1, "train.val_from", f"must be >= 1 (1: every epoch), got {t.val_from}"),
             (t.crop_size >= 16, "train.crop_size", f"must be >= 16, got {t.crop_size}"),
             (t.grad_accum >= 1, "train.grad_accum", f"must be >= 1, got {t.grad_accum}"),
             (t.lr > 0, "train.lr", f"must be > 0, got {t.lr}"),

@@ -346,7 +346,7 @@ class Trainer:
         for epoch in range(self.epoch + 1, self.cfg.train.epochs + 1):
             t0, c0 = time.perf_counter(), time.process_time()
             loss, lr = self._train_epoch(epoch)
-            if epoch % self.cfg.train.val_every == 0 or epoch == self.cfg.train.epochs:
+            if epoch >= min(self.cfg.train.val_from, self.cfg.train.epochs):
                 miou, acc, ious = self._validate()
             else:
                 miou, acc, ious = None, None, {}

@@ -20,7 +20,7 @@ segmentation:
     name: segformer-small
     model: {family: segformer, variant: b0}
     augment: {scale_min: 0.8, scale_max: 1.25, max_angle_deg: 10, class_balanced: 0.6}
-    train: {epochs: 10, batch_size: 8, crop_size: 128, crops_per_frame: 20, lr: 0.0015, val_every: 2,
+    train: {epochs: 10, batch_size: 8, crop_size: 128, crops_per_frame: 20, lr: 0.0015, val_from: 9,
             weight_decay: 0.01, warmup_fraction: 0.05, schedule: poly,
             class_weights: inverse_frequency, class_weight_max: 8}
     infer: {mode: slide, window: 544, stride: 416, batch_size: 1}

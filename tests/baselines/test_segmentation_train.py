@@ -61,15 +61,17 @@ def test_tiny_config_trains_and_the_loss_falls(tmp_path):
     assert best["val_miou"] == pytest.approx(max(r.val_miou for r in result.history))
 
 
-def test_val_every_validates_those_epochs_and_the_last_and_picks_the_best_among_them(tmp_path):
-    cfg = tiny_config(epochs=3, val_every=2)
+def test_val_from_validates_those_epochs_and_picks_the_best_among_them(tmp_path):
+    cfg = tiny_config(epochs=3, val_from=2)
     result = Trainer(cfg, tiny_split(), class_map=CLASSES, run_dir=tmp_path).fit()
     validated = [r.epoch for r in result.history if r.val_miou is not None]
     assert validated == [2, 3]
     assert result.best_epoch in (2, 3)
     assert result.best_val_miou == pytest.approx(max(r.val_miou for r in result.history if r.val_miou is not None))
-    with pytest.raises(ConfigError, match="val_every"):
-        tiny_config(val_every=0)
+    with pytest.raises(ConfigError, match="val_from"):
+        tiny_config(val_from=0)
+    late = Trainer(tiny_config(epochs=2, val_from=5), tiny_split(), class_map=CLASSES, run_dir=tmp_path / "b").fit()
+    assert [r.epoch for r in late.history if r.val_miou is not None] == [2]  # the last, always
 
 
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
