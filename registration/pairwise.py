@@ -283,6 +283,12 @@ def _estimate_subset_first(ref: PreparedFrame, cur: PreparedFrame, cfg: Registra
 _MOVERS_MAX_SHARE = 0.3  # movers are a minority of the inliers: the ground is the dominant motion
 
 
+def _residuals(H: NDArray[Any], src: NDArray[np.float32], dst: NDArray[np.float32]) -> NDArray[np.float64]:
+    """(n,) distance of each ``H src`` from its ``dst`` (working px); ``H`` 3x3, or 2x3 affine."""
+    M = np.vstack([H, [0.0, 0.0, 1.0]]) if H.shape == (2, 3) else H
+    return np.linalg.norm(apply_homography(M, src.astype(np.float64)) - dst, axis=1)
+
+
 def _drop_movers(src: NDArray[np.float32], dst: NDArray[np.float32], inliers: NDArray[np.bool_],
                  size: tuple[int, int], cfg: RegistrationConfig,
                  details: dict[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.bool_]] | None:
@@ -309,14 +315,14 @@ def _drop_movers(src: NDArray[np.float32], dst: NDArray[np.float32], inliers: ND
     if A is None:
         return None
     thr = cfg.ransac_thresh_px
-    cand = np.linalg.norm(s @ A[:, :2].T.astype(np.float32) + A[:, 2].astype(np.float32) - d, axis=1) > thr
+    cand = _residuals(A, s, d) > thr
     if not 4 <= int(cand.sum()) <= _MOVERS_MAX_SHARE * n:
         return None
     H_rest, _ = cv2.findHomography(s[~cand], d[~cand], 0)
     if H_rest is None:
         return None
     movers = np.zeros(n, bool)
-    movers[cand] = np.linalg.norm(apply_homography(H_rest, s[cand].astype(np.float64)) - d[cand], axis=1) > thr
+    movers[cand] = _residuals(H_rest, s[cand], d[cand]) > thr
     k = int(movers.sum())
     if k < 4:
         return None
@@ -327,7 +333,7 @@ def _drop_movers(src: NDArray[np.float32], dst: NDArray[np.float32], inliers: ND
         H_rest, _ = cv2.findHomography(s[~movers], d[~movers], 0)
         if H_rest is None:
             return None
-    res = np.linalg.norm(apply_homography(H_rest, s[movers].astype(np.float64)) - d[movers], axis=1)
+    res = _residuals(H_rest, s[movers], d[movers])
     details["movers"] = (f"{k} of {n} inliers, within {area:.3f} of the frame, move apart from the others "
                          f"(median {float(np.median(res)):.1f} working px off their homography): dropped, "
                          "homography re-fitted")
