@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 import cv2
@@ -187,6 +187,10 @@ class UgvTrackerConfig:
     """... and the search alternates, frame by frame, between where the prediction stopped and
     under the frame's centre (``both``: a drone keeps its UGV in view, but not always centred;
     a UGV that stopped is still where it was), or only ``centre``, or only ``prediction``."""
+    lost_reach_sizes: float = 0.5
+    """A long loss puts the UGV where the coast stopped, but at most this many vehicle sizes
+    past where it was last verified: a UGV that drove on would have come out and been seen
+    moving; one that did not has most likely stopped near where it vanished (under a crown)."""
     velocity_gain: float = 0.35
     """Weight of the newest displacement in the smoothed velocity."""
     max_speed_mps: float = 2.0
@@ -248,6 +252,9 @@ class UgvTrackerConfig:
         if not (self.others_within_sizes >= 0 and self.others_apart_sizes > 0 and self.others_unseen_frames >= 0):
             raise ConfigError("need others_within_sizes >= 0 (0: off), others_apart_sizes > 0 and "
                               "others_unseen_frames >= 0.", key="others_within_sizes")
+        if not (isinstance(self.lost_reach_sizes, (int, float)) and self.lost_reach_sizes >= 0):
+            raise ConfigError(f"lost_reach_sizes must be >= 0 (vehicle sizes), got {self.lost_reach_sizes!r}.",
+                              key="lost_reach_sizes")
         if not (self.position_noise_px >= 0 and self.position_noise_sizes >= 0):
             raise ConfigError("position_noise_px and position_noise_sizes must be >= 0.", key="position_noise_px")
 
@@ -318,6 +325,9 @@ class _Candidate:
     off_motion: float | None  # canvas px from the centre of the surrounding foreground
     seed_appearance: float  # NCC with the seed's templates only (they never drift)
     step: NDArray[np.float64] | None = None  # its own motion since the previous frame (canvas px)
+    # the appearance tracker's box and the bank's best match in the gate landed on this same
+    # spot (two searches of their own, by different means)
+    agreed: bool = False
 
 
 def _local_scale(M: NDArray[np.float64], at: NDArray[np.float64]) -> float:
@@ -535,9 +545,24 @@ class _Evidence:
         # seed stands in for it. A box the background saw still (motion 0) is not moving.
         centred = c.off_motion is not None and c.off_motion <= cfg.max_off_motion * self.size and \
             c.motion is not None and c.motion >= cfg.min_motion
-        unseen_strong = c.motion is None and app >= cfg.strong_appearance and \
-            c.seed_appearance >= cfg.min_appearance
-        vouched = centred or unseen_strong
+        # after a long loss the search looks under the frame's centre too, and a strong match
+        # there that motion cannot vouch for must match the seed strongly as well: a ground
+        # patch at 0.81 (0.77 with the seed) was otherwise taken, and held ok for 190 frames,
+        # while the UGV was out of view (long run Seneca development seed 2)
+        unseen_strong = c.motion is None and app >= cfg.strong_appearance and c.seed_appearance >= (
+            cfg.strong_appearance if self.lost_for > cfg.coast_frames else cfg.min_appearance)
+        # where the background did not see the box (so motion cannot tell; not before there is
+        # a background at all), the appearance tracker and the bank's own search landing on
+        # one spot at the prediction, which also looks like the seed, is continuity: a half
+        # occluded large vehicle (300 px development seed 0: 0.66-0.80 against a level of 0.96
+        # for 20 frames after a crown, the place right to a pixel). At least halfway from
+        # min_appearance to strong_appearance, with the seed too: two searches can also agree on
+        # a barely vehicle-like spot beside a vehicle under a crown (150 px development seed 1:
+        # 0.56, a quarter of a size off, and the velocity it left sent the coast away)
+        agreed = c.agreed and c.motion is None and self.fg is not None and dist <= 0.35 * self.size and \
+            min(app, c.seed_appearance) >= (cfg.min_appearance + cfg.strong_appearance) / 2 and \
+            self.lost_for <= cfg.coast_frames
+        vouched = centred or unseen_strong or agreed
         if dist > cfg.max_jump * self.size and not stayed and not vouched:
             # a static look-alike on the ground never moves; the vehicle does (or stays put, where
             # it was last verified: it stopped): a jump must land on the centre of a moving blob
@@ -553,7 +578,8 @@ class _Evidence:
             return conf, (f"no motion where a moving vehicle is expected (foreground {c.motion:.2f} < "
                           f"{cfg.min_motion}, appearance {app:.2f}, {c.seed_appearance:.2f} with the seed)")
         # re-acquiring takes more: a strong match, or a match that also moves
-        if self.lost_for > 0 and (app < cfg.strong_appearance or c.seed_appearance < cfg.min_appearance) and (
+        if self.lost_for > 0 and not agreed and (
+                app < cfg.strong_appearance or c.seed_appearance < cfg.min_appearance) and (
                 c.motion is None or c.motion < cfg.min_motion):
             fgs = "n/a" if c.motion is None else f"{c.motion:.2f}"
             return conf, (f"re-acquisition needs appearance >= {cfg.strong_appearance} or a moving match "
@@ -675,6 +701,9 @@ class UgvTracker:
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
         self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
+        # seed px of the position a long loss reports (where the coast stopped), whichever
+        # place this frame searches; None while not searching
+        self.estimate: NDArray[np.float64] | None = None
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -784,6 +813,7 @@ class UgvTracker:
         self.history.clear()
         self.others = []
         self.parked = None
+        self.estimate = None
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -964,14 +994,33 @@ class UgvTracker:
         stopped (a UGV that stopped is still there; a drone keeps its UGV in view but not
         always centred); ``centre`` only the one, ``prediction`` only the other."""
         cfg = self.cfg
+        self.estimate = None
         if cfg.lost_search == "prediction" or self.lost_for <= cfg.coast_frames:
             return
-        if self.parked is None:  # where the coasted prediction stopped (seed-frame px)
-            self.parked = self.seed_xy(self.pos)
+        if self.parked is None:  # where the coast stopped, within lost_reach_sizes of the last verified
+            ahead = self.pos - self.last_ok
+            reach = cfg.lost_reach_sizes * self.size
+            far = float(np.linalg.norm(ahead))
+            self.parked = self.seed_xy(self.last_ok + (ahead * (reach / far) if far > reach else ahead))
+        self.estimate = self.parked
         if cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
             self.search_from_centre(width, height)
         else:
-            self.pos, self.vel = apply_homography(self.A, self.parked[None])[0], np.zeros(2)
+            self.pos = apply_homography(self.A, self.in_frame(self.parked, width, height)[None])[0]
+            self.vel = np.zeros(2)
+
+    def in_frame(self, seed_xy: NDArray[np.float64], width: int, height: int) -> NDArray[np.float64]:
+        """(2,) seed-frame px of ``seed_xy`` moved onto the current ``width`` x ``height``
+        frame's nearest edge pixel (unchanged when it is inside already), where a long loss
+        searches when the coast stopped outside the frame: a UGV
+        that left the frame while it was lost comes back in where it left, as the drone
+        follows it (long run development seed 1 re-entered 20 px from where its coast had
+        stopped outside, and was found only 136 frames later, far from both search places)."""
+        at = apply_homography(invert(self.H_seed_from_cur), np.asarray(seed_xy, dtype=np.float64)[None])[0]
+        inside = np.array([np.clip(at[0], 0.0, width - 1.0), np.clip(at[1], 0.0, height - 1.0)])
+        if np.array_equal(inside, at):
+            return np.asarray(seed_xy, dtype=np.float64)
+        return apply_homography(self.H_seed_from_cur, inside[None])[0]
 
     def search_from_centre(self, width: int, height: int) -> None:
         """The search restarts under the frame's centre (the physics gate still bounds how far
@@ -1150,6 +1199,10 @@ class UgvTracker:
             cands.append(ev.candidate(blob_xy, "motion", search=3))
         cands.append(ev.candidate(ev.pred, "template", search=int(np.ceil(ev.gate))))
         cands.append(ev.candidate(ev.pred, "prediction", search=0))
+        trk, tpl = cands[0], cands[-2]
+        if trk is not None and tpl is not None and trk.source == "tracker" and \
+                float(np.linalg.norm(trk.xy - tpl.xy)) <= max(2.0, 0.1 * ev.size):
+            cands[0], cands[-2] = replace(trk, agreed=True), replace(tpl, agreed=True)
         return cands
 
     @staticmethod
@@ -1262,16 +1315,27 @@ class UgvTracker:
         meta["best_rejected"] = scored[0][2].source if scored else None
         if recentred:
             self.restart_tracker(view)
-        return self.report(view, self.pos, UgvStatus.LOST, scored[0][3] if scored else 0.0,
-                           f"{why}; position is the motion-compensated prediction", meta)
+        at, where = self.shown()
+        return self.report(view, at, UgvStatus.LOST, scored[0][3] if scored else 0.0, f"{why}; {where}", meta)
+
+    def shown(self) -> tuple[NDArray[np.float64], str]:
+        """The position a lost frame reports (canvas px) and how it was come by: the
+        motion-compensated prediction; during a long loss where the coast stopped, on the
+        frames that search under the frame's centre too (that is where the search looks, not
+        where the UGV is thought to be), and also when that is outside the frame (a large
+        vehicle's centre can be: 300 px development seed 2 was held inside its box so and
+        lost it when moved onto the edge)."""
+        if self.estimate is None:
+            return self.pos, "position is the motion-compensated prediction"
+        return apply_homography(self.A, self.estimate[None])[0], "position is where the coast stopped"
 
     def coast_outside(self, view: CanvasView, pred: NDArray[np.float64], pred_frame: NDArray[np.float64],
                       meta: dict[str, Any]) -> UgvObservation:
         """The prediction (canvas px; ``pred_frame`` (2,) the same in frame px) is outside the
         frame: ``lost``, coasting, whatever the candidates say."""
         self.coast(pred)
-        return self.report(view, self.pos, UgvStatus.LOST, 0.0, "the predicted position is outside the frame "
-                           f"({np.round(pred_frame, 1).tolist()}); coasting", meta)
+        return self.report(view, self.shown()[0], UgvStatus.LOST, 0.0, "the predicted position is outside the "
+                           f"frame ({np.round(pred_frame, 1).tolist()}); coasting", meta)
 
 
 def track_ugv(frame_ids: list[str], load: Callable[[str], NDArray[np.uint8]],

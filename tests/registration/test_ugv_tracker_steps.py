@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from registration.geometry import compose, invert
 from registration.ugv_tracker import UgvSeed, UgvTracker, UgvTrackerConfig, track_ugv
 from scenes.coords import apply_homography
-from scenes.errors import DataFormatError
+from scenes.errors import ConfigError, DataFormatError
 from tests._paths import REALDATA
 
 W, H = 200, 150
@@ -281,6 +281,31 @@ def test_a_strong_match_may_jump_where_no_background_frame_saw_it() -> None:
     assert "appearance fell to" in why
 
 
+def test_after_a_long_loss_an_unseen_jump_must_match_the_seed_strongly_too() -> None:
+    """The same unseen jump as above, the bank matching exactly but the seed's templates only
+    at about 0.7 (they were taken in another light): taken after a short loss, refused after
+    a loss longer than ``coast_frames``, when the search also looks under the frame's centre
+    and a strong ground patch there is as likely as the UGV."""
+    tr, _ = _started()
+    exact = [t.copy() for t in tr.seed_bank]
+    rng = np.random.default_rng(1)
+    tr.seed_bank = [t + rng.normal(0, 1.0 * float(t.std()), t.shape).astype(np.float32) for t in exact]
+    tr.recent.appendleft(exact)
+    view = tr.to_canvas("f1", _scene(74, 60))
+    truth = tr.centre + [28.0, 0.0]
+    fg = np.zeros_like(view.valid)
+    tr.fg_valid = np.zeros_like(view.valid)  # no background frame saw the box
+    got = []
+    for lost in (2, tr.cfg.coast_frames + 1):
+        tr.lost_for = lost
+        ev = tr.evidence(view, tr.centre.copy(), fg, None)
+        c = ev.candidate(truth, "template", search=2)
+        assert c is not None and c.motion is None and c.appearance > 0.95
+        assert tr.cfg.min_appearance <= c.seed_appearance < tr.cfg.strong_appearance
+        got.append(ev.verdict(c)[1])
+    assert got[0] == "" and "jumps 28 canvas px from the prediction without a moving blob" in got[1]
+
+
 def test_a_cast_shadow_is_not_foreground() -> None:
     """The ground darkened by a shadow keeps its colour; the vehicle replaces it."""
     tr, _ = _started()
@@ -477,6 +502,94 @@ def test_a_long_loss_searches_by_turns_under_the_frame_centre_and_where_the_coas
             got.append("centre" if np.allclose(tr.pos, centre) else "parked" if np.allclose(tr.pos, stopped) else "?")
         assert got == expect, mode
         assert mode == "prediction" or not tr.vel.any()
+
+
+def test_a_long_loss_reports_where_the_coast_stopped_on_the_frames_that_search_the_centre_too() -> None:
+    """The frames of a long loss that search under the frame's centre report where the coast
+    stopped, not the frame's centre (that is where the search looks)."""
+    tr, _ = _started()
+    stopped = tr.centre + [10.0, -6.0]
+    stopped_px = apply_homography(invert(tr.A), stopped[None])[0]
+    tr.pos, tr.vel, tr.lost_for = stopped.copy(), np.zeros(2), tr.cfg.coast_frames + 1
+    shown = []
+    for searched in ("centre", "parked"):  # lose() counts the lost frames
+        tr.search_lost(W, H)
+        pred, _ = tr.predict()
+        # (the centre's turn re-centres the canvas: compare in seed px)
+        assert np.allclose(apply_homography(invert(tr.A), pred[None])[0], stopped_px) == (searched == "parked")
+        obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), pred, [], {}, recentred=False)
+        assert obs.reason == "no candidate inside the canvas; position is where the coast stopped"
+        shown.append(obs.xy_px)
+    np.testing.assert_allclose(shown, [stopped_px, stopped_px], atol=1e-9)
+    tr.lost_for = 3  # a short loss: the prediction, as before
+    tr.search_lost(W, H)
+    obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), tr.centre, [], {}, recentred=False)
+    assert obs.reason.endswith("position is the motion-compensated prediction")
+
+
+def test_a_long_loss_puts_the_ugv_at_most_lost_reach_sizes_past_where_it_was_last_seen() -> None:
+    """The coast ran 3 sizes on from the last verified position; a UGV that did not come out
+    again is put half a size (``lost_reach_sizes``) along that way, not 3."""
+    for reach, expect in ((0.5, 0.5), (0.0, 0.0), (5.0, 3.0)):
+        tr, _ = _started(config=UgvTrackerConfig(lost_reach_sizes=reach))
+        tr.last_ok = tr.centre.copy()
+        tr.pos = tr.centre + [3.0 * tr.size * 0.6, 3.0 * tr.size * 0.8]
+        tr.vel, tr.lost_for = np.zeros(2), tr.cfg.coast_frames + 2  # the parked place's turn
+        tr.search_lost(W, H)
+        assert tr.parked is not None
+        np.testing.assert_allclose(apply_homography(tr.A, tr.parked[None])[0],
+                                   tr.centre + [expect * tr.size * 0.6, expect * tr.size * 0.8], atol=1e-9)
+    with pytest.raises(ConfigError, match="lost_reach_sizes"):
+        UgvTrackerConfig(lost_reach_sizes=-1.0)
+
+
+def test_a_coast_that_stopped_outside_the_frame_is_searched_on_its_nearest_edge() -> None:
+    """A UGV lost as it left the frame comes back in where it left: the search is the
+    coast's end moved onto the frame's nearest edge pixel; the position reported stays where
+    the coast stopped."""
+    tr, _ = _started()
+    tr.H_seed_from_cur = _shift(5.0, 0.0)  # the camera has moved 5 px right since the seed
+    outside_px = np.array([W + 15.0, 70.0])  # current-frame px, 15 px beyond the right edge
+    tr.pos = apply_homography(compose(tr.A, tr.H_seed_from_cur), outside_px[None])[0]
+    tr.last_ok = tr.pos.copy()  # it was last seen there, leaving
+    tr.vel, tr.lost_for = np.zeros(2), tr.cfg.coast_frames + 1
+    tr.search_lost(W, H)  # the centre's turn: the parked place is fixed now
+    tr.lost_for += 1
+    tr.search_lost(W, H)
+    at = apply_homography(invert(compose(tr.A, tr.H_seed_from_cur)), tr.pos[None])[0]
+    np.testing.assert_allclose(at, [W - 1.0, 70.0], atol=1e-9)
+    np.testing.assert_allclose(tr.parked, [W + 20.0, 70.0], atol=1e-9)  # where it stopped, kept
+    obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), tr.pos, [], {}, recentred=False)
+    np.testing.assert_allclose(obs.xy_px, outside_px, atol=1e-9)
+    inside = np.array([40.0, 30.0])
+    np.testing.assert_array_equal(tr.in_frame(inside, W, H), inside)
+
+
+def test_where_motion_cannot_tell_the_tracker_and_the_bank_agreeing_carry_a_fallen_appearance() -> None:
+    """A third of the vehicle hidden (its appearance 0.79 against a recent 0.98) and no
+    background to tell motion: the appearance tracker's box and the bank's own search on the
+    same spot verify it; the bank's match alone does not, nor do the two apart."""
+    tr, _ = _started()
+    tr.levels.extend([0.98] * 5)
+    pred, _ = tr.predict()
+    img = _scene(60, 60)
+    img[58:70, 60:65] = (90, 120, 60)  # the left 5 of the 12 px under a crown
+    view = tr.to_canvas("f1", img)
+    fg = np.zeros_like(view.valid)
+    tr.fg_valid = np.zeros_like(view.valid)  # a background, but one that never saw this box
+    ev = tr.evidence(view, pred, fg, None)
+    both = tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre)))
+    assert [(s[2].source, s[2].agreed, s[0]) for s in both[:2]] == [("tracker", True, 1.0), ("template", True, 1.0)]
+    assert 0.675 <= both[0][2].appearance < 0.98 - tr.cfg.appearance_drop
+    alone = tr.rank(ev, tr.candidates(ev, False, None))
+    assert alone[0][0] == 0.0 and alone[0][4].startswith("appearance fell to 0.79 from a recent 0.98")
+    apart = tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre + [6.0, 0.0])))
+    assert not any(s[2].agreed for s in apart) and all(s[0] == 0.0 for s in apart)
+    early = tr.evidence(view, pred, None, None)  # no background yet: too early to vouch
+    assert all(s[0] == 0.0 for s in tr.rank(early, tr.candidates(early, True, tr.box_at(tr.centre))))
+    tr.lost_for = tr.cfg.coast_frames + 1  # lost too long: continuity no longer vouches
+    ev = tr.evidence(view, pred, fg, None)
+    assert all(s[0] == 0.0 for s in tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre))))
 
 
 def test_lost_while_standing_the_background_takes_its_longest_lags() -> None:
