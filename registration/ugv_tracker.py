@@ -701,9 +701,11 @@ class UgvTracker:
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
         self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
-        # seed px of the position a long loss reports (where the coast stopped), whichever
-        # place this frame searches; None while not searching
+        # seed px of the position a long loss reports on the frames that search where the coast
+        # stopped (that place, also when the search looks on the frame's edge instead); None
+        # on the others
         self.estimate: NDArray[np.float64] | None = None
+        self.centre_search = False  # this frame searches under the frame's centre
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -813,7 +815,7 @@ class UgvTracker:
         self.history.clear()
         self.others = []
         self.parked = None
-        self.estimate = None
+        self.estimate, self.centre_search = None, False
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -994,7 +996,7 @@ class UgvTracker:
         stopped (a UGV that stopped is still there; a drone keeps its UGV in view but not
         always centred); ``centre`` only the one, ``prediction`` only the other."""
         cfg = self.cfg
-        self.estimate = None
+        self.estimate, self.centre_search = None, False
         if cfg.lost_search == "prediction" or self.lost_for <= cfg.coast_frames:
             return
         if self.parked is None:  # where the coast stopped, within lost_reach_sizes of the last verified
@@ -1002,10 +1004,11 @@ class UgvTracker:
             reach = cfg.lost_reach_sizes * self.size
             far = float(np.linalg.norm(ahead))
             self.parked = self.seed_xy(self.last_ok + (ahead * (reach / far) if far > reach else ahead))
-        self.estimate = self.parked
         if cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
             self.search_from_centre(width, height)
+            self.centre_search = True
         else:
+            self.estimate = self.parked
             self.pos = apply_homography(self.A, self.in_frame(self.parked, width, height)[None])[0]
             self.vel = np.zeros(2)
 
@@ -1320,12 +1323,17 @@ class UgvTracker:
 
     def shown(self) -> tuple[NDArray[np.float64], str]:
         """The position a lost frame reports (canvas px) and how it was come by: the
-        motion-compensated prediction; during a long loss where the coast stopped, on the
-        frames that search under the frame's centre too (that is where the search looks, not
-        where the UGV is thought to be), and also when that is outside the frame (a large
-        vehicle's centre can be: 300 px development seed 2 was held inside its box so and
-        lost it when moved onto the edge)."""
+        motion-compensated prediction; during a long loss, on the frames that search where the
+        coast stopped, that place, also when it is outside the frame (a large vehicle's centre
+        can be: 300 px development seed 2 was held inside its box so, and lost it when moved
+        onto the edge); on the frames that search under the frame's centre, the frame's centre.
+        Reporting where the coast stopped on those too was tried and not kept: it held a UGV
+        stopped under a crown (long Brighton development seed 0, 70.4 to 98.5 % inside), but
+        lost one that drove on while the drone followed it (the reported 300 px sequence, 87.9
+        to 78.4 %); which of the two the drone is seeing cannot be told while it is hidden."""
         if self.estimate is None:
+            if self.centre_search:
+                return self.pos, "position is the frame's centre, searched this frame"
             return self.pos, "position is the motion-compensated prediction"
         return apply_homography(self.A, self.estimate[None])[0], "position is where the coast stopped"
 

@@ -504,23 +504,24 @@ def test_a_long_loss_searches_by_turns_under_the_frame_centre_and_where_the_coas
         assert mode == "prediction" or not tr.vel.any()
 
 
-def test_a_long_loss_reports_where_the_coast_stopped_on_the_frames_that_search_the_centre_too() -> None:
-    """The frames of a long loss that search under the frame's centre report where the coast
-    stopped, not the frame's centre (that is where the search looks)."""
+def test_a_long_loss_reports_the_place_each_frame_searches() -> None:
+    """The frames of a long loss report where they search: where the coast stopped, or the
+    frame's centre (a drone following a UGV that drove on under cover keeps it near there),
+    each with its reason; a short loss reports the prediction."""
     tr, _ = _started()
     stopped = tr.centre + [10.0, -6.0]
     stopped_px = apply_homography(invert(tr.A), stopped[None])[0]
+    tr.last_ok = stopped.copy()
     tr.pos, tr.vel, tr.lost_for = stopped.copy(), np.zeros(2), tr.cfg.coast_frames + 1
-    shown = []
-    for searched in ("centre", "parked"):  # lose() counts the lost frames
+    got = []
+    for _ in range(3):  # lose() counts the lost frames
         tr.search_lost(W, H)
         pred, _ = tr.predict()
-        # (the centre's turn re-centres the canvas: compare in seed px)
-        assert np.allclose(apply_homography(invert(tr.A), pred[None])[0], stopped_px) == (searched == "parked")
         obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), pred, [], {}, recentred=False)
-        assert obs.reason == "no candidate inside the canvas; position is where the coast stopped"
-        shown.append(obs.xy_px)
-    np.testing.assert_allclose(shown, [stopped_px, stopped_px], atol=1e-9)
+        got.append((obs.reason.split("; ")[1], np.round(obs.xy_px, 6).tolist()))
+    centre = ("position is the frame's centre, searched this frame", [(W - 1) / 2, (H - 1) / 2])
+    parked = ("position is where the coast stopped", np.round(stopped_px, 6).tolist())
+    assert got == [centre, parked, centre]
     tr.lost_for = 3  # a short loss: the prediction, as before
     tr.search_lost(W, H)
     obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), tr.centre, [], {}, recentred=False)
