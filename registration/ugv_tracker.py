@@ -701,11 +701,9 @@ class UgvTracker:
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
         self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
-        # seed px of the position a long loss reports on the frames that search where the coast
-        # stopped (that place, also when the search looks on the frame's edge instead); None
-        # on the others
-        self.estimate: NDArray[np.float64] | None = None
-        self.centre_search = False  # this frame searches under the frame's centre
+        # where this frame of a long loss searches: under the frame's "centre", where the coast
+        # stopped ("parked"), or "" (not a long loss)
+        self.searching: Literal["", "centre", "parked"] = ""
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -815,7 +813,7 @@ class UgvTracker:
         self.history.clear()
         self.others = []
         self.parked = None
-        self.estimate, self.centre_search = None, False
+        self.searching = ""
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -996,7 +994,7 @@ class UgvTracker:
         stopped (a UGV that stopped is still there; a drone keeps its UGV in view but not
         always centred); ``centre`` only the one, ``prediction`` only the other."""
         cfg = self.cfg
-        self.estimate, self.centre_search = None, False
+        self.searching = ""
         if cfg.lost_search == "prediction" or self.lost_for <= cfg.coast_frames:
             return
         if self.parked is None:  # where the coast stopped, within lost_reach_sizes of the last verified
@@ -1006,17 +1004,17 @@ class UgvTracker:
             self.parked = self.seed_xy(self.last_ok + (ahead * (reach / far) if far > reach else ahead))
         if cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
             self.search_from_centre(width, height)
-            self.centre_search = True
+            self.searching = "centre"
         else:
-            self.estimate = self.parked
+            self.searching = "parked"
             self.pos = apply_homography(self.A, self.in_frame(self.parked, width, height)[None])[0]
             self.vel = np.zeros(2)
 
     def in_frame(self, seed_xy: NDArray[np.float64], width: int, height: int) -> NDArray[np.float64]:
         """(2,) seed-frame px of ``seed_xy`` moved onto the current ``width`` x ``height``
         frame's nearest edge pixel (unchanged when it is inside already), where a long loss
-        searches when the coast stopped outside the frame: a UGV
-        that left the frame while it was lost comes back in where it left, as the drone
+        searches when the coast stopped outside the frame: a UGV that left the frame while it
+        was lost comes back in where it left, as the drone
         follows it (long run development seed 1 re-entered 20 px from where its coast had
         stopped outside, and was found only 136 frames later, far from both search places)."""
         at = apply_homography(invert(self.H_seed_from_cur), np.asarray(seed_xy, dtype=np.float64)[None])[0]
@@ -1331,11 +1329,11 @@ class UgvTracker:
         stopped under a crown (long Brighton development seed 0, 70.4 to 98.5 % inside), but
         lost one that drove on while the drone followed it (the reported 300 px sequence, 87.9
         to 78.4 %); which of the two the drone is seeing cannot be told while it is hidden."""
-        if self.estimate is None:
-            if self.centre_search:
-                return self.pos, "position is the frame's centre, searched this frame"
-            return self.pos, "position is the motion-compensated prediction"
-        return apply_homography(self.A, self.estimate[None])[0], "position is where the coast stopped"
+        if self.searching == "parked" and self.parked is not None:
+            return apply_homography(self.A, self.parked[None])[0], "position is where the coast stopped"
+        if self.searching == "centre":
+            return self.pos, "position is the frame's centre, searched this frame"
+        return self.pos, "position is the motion-compensated prediction"
 
     def coast_outside(self, view: CanvasView, pred: NDArray[np.float64], pred_frame: NDArray[np.float64],
                       meta: dict[str, Any]) -> UgvObservation:
