@@ -191,6 +191,13 @@ class UgvTrackerConfig:
     """A long loss puts the UGV where the coast stopped, but at most this many vehicle sizes
     past where it was last verified: a UGV that drove on would have come out and been seen
     moving; one that did not has most likely stopped near where it vanished (under a crown)."""
+    scan_appearance: float = 0.7
+    """During a long loss, each frame is also scanned whole for the vehicle
+    (:meth:`UgvTracker.scan_frame`): the moving blobs of the frame's motion-compensated
+    difference, each matched with the template bank and with the seed's templates. A blob
+    whose lower match of the two reaches this (and that no other blob comes within
+    ``ambiguity_margin`` of) is where that frame searches: a UGV re-entering the view far from
+    both other search places is found as it moves (0: no scan)."""
     velocity_gain: float = 0.35
     """Weight of the newest displacement in the smoothed velocity."""
     max_speed_mps: float = 2.0
@@ -252,6 +259,9 @@ class UgvTrackerConfig:
         if not (self.others_within_sizes >= 0 and self.others_apart_sizes > 0 and self.others_unseen_frames >= 0):
             raise ConfigError("need others_within_sizes >= 0 (0: off), others_apart_sizes > 0 and "
                               "others_unseen_frames >= 0.", key="others_within_sizes")
+        if not (isinstance(self.scan_appearance, (int, float)) and 0 <= self.scan_appearance <= 1):
+            raise ConfigError(f"scan_appearance must be in [0, 1] (NCC; 0: no scan), got {self.scan_appearance!r}.",
+                              key="scan_appearance")
         if not (isinstance(self.lost_reach_sizes, (int, float)) and self.lost_reach_sizes >= 0):
             raise ConfigError(f"lost_reach_sizes must be >= 0 (vehicle sizes), got {self.lost_reach_sizes!r}.",
                               key="lost_reach_sizes")
@@ -351,6 +361,15 @@ def _area_averaged(img: NDArray[np.uint8], M: NDArray[np.float64], at: NDArray[n
     f = min(1.0, 1.25 * s)
     out = np.asarray(cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA), dtype=np.uint8)
     return out, np.diag([1 / f, 1 / f, 1.0])
+
+
+_TURN_MARGIN = 0.02
+""":meth:`UgvTracker.follow_turn` changes the measured heading only for a match better by this
+(NCC): the turned templates of a small vehicle differ little, and noise must not turn it."""
+
+_SCAN_VEHICLE_PX = 10.0
+"""The long-loss scan (:meth:`UgvTracker.scan_frame`) looks at the frame at about this many px
+per vehicle length (never above full resolution)."""
 
 
 def _on_canvas(box: tuple[int, int, int, int], C: int, margin: int = 0) -> bool:
@@ -703,7 +722,10 @@ class UgvTracker:
         self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
         # where this frame of a long loss searches: under the frame's "centre", where the coast
         # stopped ("parked"), or "" (not a long loss)
-        self.searching: Literal["", "centre", "parked"] = ""
+        self.searching: Literal["", "centre", "parked", "scan"] = ""
+        # the recent whole frames (grey) and their H_seed_from_cur, for the long-loss scan
+        self.frames: deque[tuple[NDArray[np.uint8], NDArray[np.float64]]] = deque(
+            maxlen=max(cfg.background_lags) + 1)
 
     # ------------------------------------------------------------ geometry of the canvas
 
@@ -788,7 +810,8 @@ class UgvTracker:
         self.seed_bank = self.templates_at(view.grey, self.pos, cfg.seed_angles_deg)
         self.seed_grey = view.grey.copy()
         self.seed_dir: float | None = None
-        self.turned: dict[int, list[NDArray[np.float32]]] = {}
+        self.turned: dict[int, list[NDArray[np.float32]]] = {}  # the seed's templates turned, by 5 degrees
+        self.turn: float | None = None  # the heading change since the seed (deg) that follow_turn measured
         where = (f"frame {seed.frame_id}: the seed box at {np.round(seed.xy_px, 1).tolist()} "
                  f"({wh[0]:.0f} x {wh[1]:.0f} px)")
         if not self.seed_bank:
@@ -814,6 +837,8 @@ class UgvTracker:
         self.others = []
         self.parked = None
         self.searching = ""
+        self.frames.clear()
+        self.frames.append((_grey(img0), self.H_seed_from_cur.copy()))
         self.remember(img0, M)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
@@ -957,7 +982,9 @@ class UgvTracker:
             self.t_now = self.physics.time_of(frame_id)
         self.H_seed_from_cur = compose(self.H_seed_from_cur, np.asarray(H_prev_from_cur, dtype=np.float64))
         img = _rgb(image)
-        self.search_lost(img.shape[1], img.shape[0])
+        grey = _grey(img)
+        self.frames.append((grey, self.H_seed_from_cur.copy()))
+        self.search_lost(grey)
         pred, recentred = self.predict()
         view = self.to_canvas(frame_id, img)
         pred_frame = apply_homography(invert(view.M), pred[None])[0]
@@ -987,13 +1014,16 @@ class UgvTracker:
 
     # ------------------------------------------------------------ the phases of update
 
-    def search_lost(self, width: int, height: int) -> None:
-        """Lost for longer than ``coast_frames`` (a ``width`` x ``height`` frame): the coasted
-        prediction means little by now. By ``lost_search``: ``both`` searches, frame by frame
-        in turn, under the frame's centre (:meth:`search_from_centre`) and where the coast
-        stopped (a UGV that stopped is still there; a drone keeps its UGV in view but not
-        always centred); ``centre`` only the one, ``prediction`` only the other."""
+    def search_lost(self, grey: NDArray[np.uint8]) -> None:
+        """Lost for longer than ``coast_frames`` (``grey`` the current frame): the coasted
+        prediction means little by now. Where the frame's scan (:meth:`scan_frame`) finds a
+        moving blob that looks like the vehicle, the search goes there. Otherwise, by
+        ``lost_search``: ``both`` searches, frame by frame in turn, under the frame's centre
+        (:meth:`search_from_centre`) and where the coast stopped (a UGV that stopped is still
+        there; a drone keeps its UGV in view but not always centred); ``centre`` only the one,
+        ``prediction`` only the other."""
         cfg = self.cfg
+        height, width = grey.shape[:2]
         self.searching = ""
         if cfg.lost_search == "prediction" or self.lost_for <= cfg.coast_frames:
             return
@@ -1002,13 +1032,91 @@ class UgvTracker:
             reach = cfg.lost_reach_sizes * self.size
             far = float(np.linalg.norm(ahead))
             self.parked = self.seed_xy(self.last_ok + (ahead * (reach / far) if far > reach else ahead))
-        if cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
+        hit = self.scan_frame(grey) if cfg.scan_appearance > 0 else None
+        if hit is not None:
+            self.searching = "scan"
+            self.pos = apply_homography(compose(self.A, self.H_seed_from_cur), hit[None])[0]
+            self.vel = np.zeros(2)
+        elif cfg.lost_search == "centre" or (self.lost_for - cfg.coast_frames) % 2 == 1:
             self.search_from_centre(width, height)
             self.searching = "centre"
         else:
             self.searching = "parked"
             self.pos = apply_homography(self.A, self.in_frame(self.parked, width, height)[None])[0]
             self.vel = np.zeros(2)
+
+    def scan_frame(self, grey: NDArray[np.uint8]) -> NDArray[np.float64] | None:
+        """Where in the whole current frame ``grey`` the lost vehicle moves, if anywhere: (2,)
+        frame px, or None.
+
+        The canvas sees only some ten vehicle sizes around one place, and a UGV that left the
+        view while lost comes back wherever the drone's framing lets it (long run Seneca: 450
+        px from the frame's centre and as far from where its coast stopped, for 70 frames).
+        The frame is taken at about ``_SCAN_VEHICLE_PX`` px per vehicle; the per-pixel median
+        of the frames ``background_lags`` before, warped onto it through the chained
+        registration, is the background; the vehicle-sized blobs of the difference (as in
+        :meth:`foreground`) are the moving objects. Each is matched, at the canvas's scale,
+        with the template bank and with the seed's templates. Ground patches that textured
+        ground and parallax make move can match the bank well but not the seed (0.68 at best
+        against 0.76-0.85 for the vehicle there), so a blob is scored by the lower of the two
+        and needs ``scan_appearance``; a second blob more than a vehicle size away within
+        ``ambiguity_margin`` of it makes the scan decline (identity is then the canvas's job).
+        Hand-written because it reuses the canvas's registration chain and template banks."""
+        cfg = self.cfg
+        lagged = [self.frames[-1 - lag] for lag in cfg.background_lags if lag < len(self.frames)]
+        if len(lagged) < 2:
+            return None
+        M = compose(self.A, self.H_seed_from_cur)  # canvas <- current frame
+        h, w = grey.shape[:2]
+        mid = np.array([(w - 1) / 2, (h - 1) / 2])
+        vehicle_px = self.size / _local_scale(M, apply_homography(M, mid[None])[0])  # frame px
+        f = min(1.0, _SCAN_VEHICLE_PX / max(vehicle_px, 1e-6))
+        S = np.diag([f, f, 1.0])
+        sw, sh = max(int(round(w * f)), 1), max(int(round(h * f)), 1)
+        shrink = cv2.INTER_AREA if f < 1 else cv2.INTER_LINEAR
+        cur = cv2.resize(grey, (sw, sh), interpolation=shrink).astype(np.float32)
+        cur_from_seed = invert(self.H_seed_from_cur)
+        stack, seen = [], np.ones((sh, sw), bool)
+        for g, H_seed_from_lag in lagged:
+            small = cv2.resize(g, (sw, sh), interpolation=shrink)
+            W = compose(S, compose(cur_from_seed, compose(H_seed_from_lag, invert(S))))
+            stack.append(cv2.warpPerspective(small, W, (sw, sh), flags=cv2.INTER_LINEAR).astype(np.float32))
+            seen &= cv2.warpPerspective(np.full((sh, sw), 255, np.uint8), W, (sw, sh), flags=cv2.INTER_NEAREST) > 0
+        seen = cv2.erode(seen.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        diff = cv2.GaussianBlur(np.abs(cur - np.median(np.stack(stack), axis=0)), (3, 3), 0)
+        vals = diff[seen]
+        if vals.size <= 100:
+            return None
+        noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
+        fg = cv2.morphologyEx(((diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & seen).astype(np.uint8),
+                              cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+        n, _, stats, cents = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        area = (vehicle_px * f) ** 2 * min(self.bw, self.bh) / max(self.bw, self.bh)
+        seed_bank = [*self.seed_bank, *self.turned_seed()]
+        bank = [*seed_bank, *(t for ts in self.recent for t in ts)]
+        r = int(np.ceil(1.5 * self.size))
+        scored: list[tuple[float, NDArray[np.float64]]] = []
+        for j in range(1, n):
+            if not 0.2 * area <= stats[j, cv2.CC_STAT_AREA] <= 3.0 * area:
+                continue
+            at = cents[j] / f  # frame px
+            q = apply_homography(M, at[None])[0]
+            T = np.array([[1.0, 0, r - q[0]], [0, 1.0, r - q[1]], [0, 0, 1.0]])
+            win = cv2.warpPerspective(grey, compose(T, M), (2 * r + 1, 2 * r + 1),
+                                      flags=cv2.INTER_LINEAR).astype(np.float32)
+            seed_app, _ = _ncc_best(win, seed_bank)
+            if seed_app < cfg.scan_appearance:
+                continue
+            app, _ = _ncc_best(win, bank)
+            scored.append((min(app, seed_app), at))
+        if not scored:
+            return None
+        scored.sort(key=lambda s: s[0], reverse=True)
+        best, at = scored[0]
+        for other, xy in scored[1:]:
+            if other >= best - cfg.ambiguity_margin and float(np.linalg.norm(xy - at)) > vehicle_px:
+                return None
+        return at if best >= cfg.scan_appearance else None
 
     def in_frame(self, seed_xy: NDArray[np.float64], width: int, height: int) -> NDArray[np.float64]:
         """(2,) seed-frame px of ``seed_xy`` moved onto the current ``width`` x ``height``
@@ -1143,24 +1251,57 @@ class UgvTracker:
         return np.asarray((r.min(axis=2) >= lo) & (r.max(axis=2) <= hi) & (spread <= self.cfg.shadow_chroma)
                           & (bg.mean(axis=2) >= 24.0), dtype=bool)
 
+    def turn_now(self) -> float | None:
+        """The vehicle's heading change since the seed (degrees, image y down): the direction of
+        its velocity against the one it first moved in while it moves, else what
+        :meth:`follow_turn` last measured (None: unknown)."""
+        if self.seed_dir is not None and float(np.linalg.norm(self.vel)) >= 1.5 * self.cfg.moving_canvas_px:
+            d = math.degrees(math.atan2(float(self.vel[1]), float(self.vel[0])) - self.seed_dir)
+            return (d + 180.0) % 360.0 - 180.0
+        return self.turn
+
+    def seed_at(self, deg: int) -> list[NDArray[np.float32]]:
+        """The seed's box turned by ``deg`` (a multiple of 5) degrees, cached ([] off the canvas)."""
+        deg = (deg + 180) % 360 - 180
+        if deg not in self.turned:
+            # image y points down: a clockwise turn on screen is a negative OpenCV angle
+            self.turned[deg] = self.templates_at(self.seed_grey, self.centre, (-float(deg),))[1:]
+        return self.turned[deg]
+
     def turned_seed(self) -> list[NDArray[np.float32]]:
-        """The seed's templates turned by the vehicle's heading change since the seed (the
-        direction of its velocity against the one it first moved in, to 5 degrees, and 10
-        degrees either side): they never drift, as the seed's do not, and they follow a turn of
-        any size, a U-turn included ([] while the heading is unknown or within 8 degrees)."""
-        cfg = self.cfg
-        if self.seed_dir is None or float(np.linalg.norm(self.vel)) < 1.5 * cfg.moving_canvas_px:
-            return []
-        d = math.degrees(math.atan2(float(self.vel[1]), float(self.vel[0])) - self.seed_dir)
-        d = (d + 180.0) % 360.0 - 180.0
-        if abs(d) <= 8.0:
+        """The seed's templates turned by the vehicle's heading change since the seed
+        (:meth:`turn_now`, to 5 degrees, and 10 degrees either side): they never drift, as the
+        seed's do not, and they follow a turn of any size, a U-turn included ([] while the
+        heading is unknown or within 8 degrees)."""
+        d = self.turn_now()
+        if d is None or abs(d) <= 8.0:
             return []
         key = int(round(d / 5.0)) * 5
-        if key not in self.turned:
-            # image y points down: a clockwise turn on screen is a negative OpenCV angle
-            self.turned[key] = self.templates_at(self.seed_grey, self.centre, (-key - 10.0, -key + 0.0,
-                                                                                 -key + 10.0))[1:]
-        return self.turned[key]
+        return [t for a in (key - 10, key, key + 10) for t in self.seed_at(a)]
+
+    def follow_turn(self, grey: NDArray[np.uint8], xy: NDArray[np.float64],
+                    valid: NDArray[np.bool_] | None = None) -> None:
+        """Measure the heading change at the verified position ``xy`` (canvas px) of the canvas
+        ``grey``: the seed's box turned by :meth:`turn_now` and by 10 and 20 degrees either side,
+        each matched within a quarter of a vehicle size; the best, when it beats the current
+        angle by ``_TURN_MARGIN``, is the new :attr:`turn`. Only where the window lies wholly
+        on the frame (``valid``, the canvas's pixels the frame covers): a vehicle half out of
+        view matches turned templates by its visible half only. A vehicle that turns while slow or
+        standing (a skid-steer robot pivots in place) has no velocity to tell its heading by
+        (300 px reported sequence: a 180-degree turn over 80 frames at walking pace took the
+        seed's match from 0.8 to 0.2-0.5, and the vehicle was lost for 60 frames). Hand-written:
+        a rotation search over the cached turned seed, which no OpenCV tracker exposes."""
+        d = self.turn_now()
+        base = 0 if d is None else int(round(d / 5.0)) * 5
+        x, y, w, h = self.box_at(xy)
+        m = int(np.ceil(0.25 * self.size))
+        rows, cols = slice(max(y - m, 0), y + h + m), slice(max(x - m, 0), x + w + m)
+        if valid is not None and not bool(valid[rows, cols].all()):
+            return
+        win = grey[rows, cols].astype(np.float32)
+        scores = {a: _ncc_best(win, self.seed_at(a))[0] for a in (base - 20, base - 10, base, base + 10, base + 20)}
+        best = max(scores, key=lambda a: scores[a])
+        self.turn = float(best if scores[best] > scores[base] + _TURN_MARGIN else base)
 
     def evidence(self, view: CanvasView, pred: NDArray[np.float64], fg: NDArray[np.bool_] | None,
                  bg_grey: NDArray[np.uint8] | None) -> _Evidence:
@@ -1255,6 +1396,12 @@ class UgvTracker:
                 self.omega = 0.0
             self.vel = new_vel
             self.heading = (1 - cfg.velocity_gain) * self.heading + cfg.velocity_gain * step
+        elif self.lost_for > cfg.coast_frames:  # re-acquired after a long loss: the mean motion since
+            # the last verified position says nothing of its heading now (long run Seneca: it had
+            # turned round while out of view, and the next frames refused it as moving against
+            # itself); the patch's own step since the previous frame, or none
+            self.heading = np.zeros(2) if best.step is None else np.asarray(best.step, dtype=np.float64)
+            self.vel = self.heading.copy()
         else:  # re-acquired: the heading is the mean motion since the last verified position, and so
             # is the velocity after a loss of several frames (the coasted one was a guess for that long)
             self.heading = (best.xy - self.last_ok) / (self.lost_for + 1)
@@ -1273,6 +1420,7 @@ class UgvTracker:
         if best.source != "tracker" or reacquired or recentred:
             self.restart_tracker(view)
         self.levels.append(best.appearance)
+        self.follow_turn(view.grey, self.pos, view.valid)
         if self.seed_dir is None and len(self.levels) >= 5 and not reacquired and \
                 float(np.linalg.norm(self.vel)) >= 1.5 * cfg.moving_canvas_px:
             self.seed_dir = math.atan2(float(self.vel[1]), float(self.vel[0]))  # the seed's heading, nearly
@@ -1333,6 +1481,8 @@ class UgvTracker:
             return apply_homography(self.A, self.parked[None])[0], "position is where the coast stopped"
         if self.searching == "centre":
             return self.pos, "position is the frame's centre, searched this frame"
+        if self.searching == "scan":
+            return self.pos, "position is a moving blob like the vehicle found in the whole frame, searched this frame"
         return self.pos, "position is the motion-compensated prediction"
 
     def coast_outside(self, view: CanvasView, pred: NDArray[np.float64], pred_frame: NDArray[np.float64],

@@ -9,6 +9,7 @@ rendered vehicle over a real nadir photo when ../shared/realdata is there.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import cv2
@@ -327,12 +328,68 @@ def test_the_seed_templates_turn_with_the_heading() -> None:
     assert tr.turned_seed() == []  # the heading is not known yet
     tr.seed_dir, tr.vel = 0.0, np.array([0.0, 3.0])
     turned = tr.turned_seed()
-    assert len(turned) == 3 and sorted(tr.turned) == [90]
+    assert len(turned) == 3 and sorted(tr.turned) == [80, 90, 100]
     quarter = cv2.rotate(tr.seed_grey, cv2.ROTATE_90_CLOCKWISE)  # exact about the canvas centre
     x, y, w, h = tr.box_at(tr.centre)
     np.testing.assert_allclose(turned[1], quarter[y:y + h, x:x + w].astype(np.float32), atol=1.0)
     tr.vel = np.array([3.0, 0.2])  # 4 degrees off the first heading: the seed's own bank will do
     assert tr.turned_seed() == []
+
+
+def test_follow_turn_measures_a_turn_without_motion() -> None:
+    """Standing, the vehicle turns 20 degrees clockwise on screen and then 20 more: each
+    rotation search finds the new heading from the last one, and the turned seed templates
+    follow it although the velocity is zero; on the unturned canvas the heading stays put."""
+    tr, _ = _started()
+    tr.follow_turn(tr.seed_grey, tr.centre)
+    assert tr.turn == 0.0 and tr.turned_seed() == []
+    c = (float(tr.centre[0]), float(tr.centre[1]))
+    for turned in (20, 40):
+        R = cv2.getRotationMatrix2D(c, -float(turned), 1.0)  # clockwise on screen
+        canvas = cv2.warpAffine(tr.seed_grey, R, tr.seed_grey.shape[::-1], flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+        tr.follow_turn(canvas, tr.centre)
+        assert tr.turn == float(turned)
+    assert tr.turn_now() == 40.0  # no velocity: the measured heading
+    assert len(tr.turned_seed()) == 3 and {30, 40, 50} <= set(tr.turned)
+
+
+def _pivot_scene(deg: float) -> NDArray[np.uint8]:
+    """The ground with a 20 x 10 px vehicle, nose marked, centred at (80, 70) and turned ``deg``
+    degrees clockwise on screen."""
+    v = np.zeros((40, 40, 3), np.uint8)
+    mask = np.zeros((40, 40), np.uint8)
+    v[15:25, 10:30] = (25, 25, 35)
+    v[17:23, 12:19] = (230, 225, 200)
+    v[17:23, 24:29] = (240, 200, 40)
+    mask[15:25, 10:30] = 255
+    R = cv2.getRotationMatrix2D((19.5, 19.5), -deg, 1.0)
+    v = cv2.warpAffine(v, R, (40, 40), flags=cv2.INTER_LINEAR)
+    mask = cv2.warpAffine(mask, R, (40, 40), flags=cv2.INTER_LINEAR)
+    img = GROUND.copy()
+    patch = img[50:90, 60:100].astype(np.float32)
+    a = (mask.astype(np.float32) / 255)[..., None]
+    img[50:90, 60:100] = np.round(a * v + (1 - a) * patch).astype(np.uint8)
+    return img
+
+
+def test_a_vehicle_pivoting_in_place_is_held(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A skid-steer UGV turns round on the spot, 10 degrees a frame: no velocity tells its
+    heading, the follow_turn measurement does, and every frame is ok at the vehicle; with the
+    turn not followed, the seed's unturned templates lose it half-way round."""
+    n = 19
+    ids = [f"f{t}" for t in range(n)]
+    imgs = {f: _pivot_scene(10.0 * t) for t, f in enumerate(ids)}
+    seed = UgvSeed(ids[0], np.array([79.5, 69.5]), (20.0, 10.0))
+
+    def run() -> dict[str, Any]:
+        return track_ugv(ids, imgs.__getitem__, lambda a, b: EYE, seed, tracker_factory=_factory()[1])
+
+    obs = run()
+    assert all(o.ok for o in obs.values()), [(f, o.reason) for f, o in obs.items() if not o.ok]
+    assert all(np.abs(o.xy_px - [79.5, 69.5]).max() < 2.0 for o in obs.values() if o.xy_px is not None)
+    monkeypatch.setattr(UgvTracker, "follow_turn", lambda self, grey, xy, valid=None: None)
+    assert not all(o.ok for o in run().values())
 
 
 def test_accept_moves_smooths_the_velocity_and_grows_the_bank() -> None:
@@ -493,12 +550,12 @@ def test_a_long_loss_searches_by_turns_under_the_frame_centre_and_where_the_coas
         stopped = tr.centre + [10.0, -6.0]
         centre = apply_homography(tr.A, np.array([[(W - 1) / 2, (H - 1) / 2]]))[0]
         tr.pos, tr.vel, tr.lost_for = stopped.copy(), np.array([0.3, 0.0]), tr.cfg.coast_frames
-        tr.search_lost(W, H)
+        tr.search_lost(np.zeros((H, W), np.uint8))
         assert np.array_equal(tr.pos, stopped)  # not lost long enough yet
         got = []
         for _ in range(3):
             tr.lost_for += 1
-            tr.search_lost(W, H)
+            tr.search_lost(np.zeros((H, W), np.uint8))
             got.append("centre" if np.allclose(tr.pos, centre) else "parked" if np.allclose(tr.pos, stopped) else "?")
         assert got == expect, mode
         assert mode == "prediction" or not tr.vel.any()
@@ -515,7 +572,7 @@ def test_a_long_loss_reports_the_place_each_frame_searches() -> None:
     tr.pos, tr.vel, tr.lost_for = stopped.copy(), np.zeros(2), tr.cfg.coast_frames + 1
     got = []
     for _ in range(3):  # lose() counts the lost frames
-        tr.search_lost(W, H)
+        tr.search_lost(np.zeros((H, W), np.uint8))
         pred, _ = tr.predict()
         obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), pred, [], {}, recentred=False)
         got.append((obs.reason.split("; ")[1], np.round(obs.xy_px, 6).tolist()))
@@ -523,7 +580,7 @@ def test_a_long_loss_reports_the_place_each_frame_searches() -> None:
     parked = ("position is where the coast stopped", np.round(stopped_px, 6).tolist())
     assert got == [centre, parked, centre]
     tr.lost_for = 3  # a short loss: the prediction, as before
-    tr.search_lost(W, H)
+    tr.search_lost(np.zeros((H, W), np.uint8))
     obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), tr.centre, [], {}, recentred=False)
     assert obs.reason.endswith("position is the motion-compensated prediction")
 
@@ -536,7 +593,7 @@ def test_a_long_loss_puts_the_ugv_at_most_lost_reach_sizes_past_where_it_was_las
         tr.last_ok = tr.centre.copy()
         tr.pos = tr.centre + [3.0 * tr.size * 0.6, 3.0 * tr.size * 0.8]
         tr.vel, tr.lost_for = np.zeros(2), tr.cfg.coast_frames + 2  # the parked place's turn
-        tr.search_lost(W, H)
+        tr.search_lost(np.zeros((H, W), np.uint8))
         assert tr.parked is not None
         np.testing.assert_allclose(apply_homography(tr.A, tr.parked[None])[0],
                                    tr.centre + [expect * tr.size * 0.6, expect * tr.size * 0.8], atol=1e-9)
@@ -554,9 +611,9 @@ def test_a_coast_that_stopped_outside_the_frame_is_searched_on_its_nearest_edge(
     tr.pos = apply_homography(compose(tr.A, tr.H_seed_from_cur), outside_px[None])[0]
     tr.last_ok = tr.pos.copy()  # it was last seen there, leaving
     tr.vel, tr.lost_for = np.zeros(2), tr.cfg.coast_frames + 1
-    tr.search_lost(W, H)  # the centre's turn: the parked place is fixed now
+    tr.search_lost(np.zeros((H, W), np.uint8))  # the centre's turn: the parked place is fixed now
     tr.lost_for += 1
-    tr.search_lost(W, H)
+    tr.search_lost(np.zeros((H, W), np.uint8))
     at = apply_homography(invert(compose(tr.A, tr.H_seed_from_cur)), tr.pos[None])[0]
     np.testing.assert_allclose(at, [W - 1.0, 70.0], atol=1e-9)
     np.testing.assert_allclose(tr.parked, [W + 20.0, 70.0], atol=1e-9)  # where it stopped, kept
@@ -591,6 +648,74 @@ def test_where_motion_cannot_tell_the_tracker_and_the_bank_agreeing_carry_a_fall
     tr.lost_for = tr.cfg.coast_frames + 1  # lost too long: continuity no longer vouches
     ev = tr.evidence(view, pred, fg, None)
     assert all(s[0] == 0.0 for s in tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre))))
+
+
+def _scanned(tr: UgvTracker, tracks: list[tuple[int, int, int, int]], n: int = 19) -> NDArray[np.uint8]:
+    """``n`` frames of a still camera into ``tr.frames``, each with a vehicle at ``(x0 + i * dx,
+    y0 + i * dy)`` per ``(x0, y0, dx, dy)`` in ``tracks``; returns the last (grey)."""
+    tr.frames.clear()
+    for i in range(n):
+        img = GROUND.copy()
+        for x0, y0, dx, dy in tracks:
+            x, y = x0 + i * dx, y0 + i * dy
+            img[y:y + VH, x:x + VW] = (25, 25, 35)
+            img[y + 2:y + VH - 2, x + 3:x + VW - 3] = (230, 225, 200)
+        grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        tr.frames.append((grey, EYE))
+    return grey
+
+
+def test_a_long_loss_scans_the_whole_frame_for_the_moving_vehicle() -> None:
+    """Lost long, the vehicle moves far off the canvas (which sees 128 px of the frame around
+    (66, 64)): the scan finds it there, and that frame searches there; a standing one, or two
+    alike, leave the search to the canvas's turns."""
+    tr, _ = _started()
+    tr.lost_for = tr.cfg.coast_frames + 1
+    grey = _scanned(tr, [(160, 10, 0, 2)])  # moving down the right edge, 2 px / frame
+    truth = _centre(160, 10 + 18 * 2)
+    hit = tr.scan_frame(grey)
+    assert hit is not None and float(np.linalg.norm(hit - truth)) <= 2.0
+    tr.search_lost(grey)
+    assert tr.searching == "scan" and not tr.vel.any()
+    np.testing.assert_allclose(tr.pos, apply_homography(tr.A, hit[None])[0])
+    obs = tr.lose(tr.to_canvas("f1", _scene(60, 60)), tr.pos.copy(), [], {}, recentred=False)
+    assert obs.reason.endswith("position is a moving blob like the vehicle found in the whole frame, "
+                               "searched this frame")
+    np.testing.assert_allclose(obs.xy_px, hit, atol=1e-6)
+    assert tr.scan_frame(_scanned(tr, [(160, 40, 0, 0)])) is None  # standing: nothing moves
+    assert tr.scan_frame(_scanned(tr, [(160, 10, 0, 2), (20, 10, 0, 2)])) is None  # two alike: ambiguous
+    assert tr.scan_frame(_scanned(tr, [(160, 10, 0, 2)], n=4)) is None  # too little history
+    off, _ = _started(config=UgvTrackerConfig(scan_appearance=0.0))
+    off.lost_for = off.cfg.coast_frames + 1
+    off.search_lost(_scanned(off, [(160, 10, 0, 2)]))
+    assert off.searching == "centre"  # no scan
+    with pytest.raises(ConfigError, match="scan_appearance"):
+        UgvTrackerConfig(scan_appearance=1.5)
+
+
+def test_reacquired_after_a_long_loss_the_heading_is_the_patch_own_step() -> None:
+    """The mean motion since the last verified position says nothing of a UGV that turned
+    round while lost long: the heading and the velocity restart from the winner's own step
+    since the previous frame (none: zero)."""
+    tr, _ = _started()
+    tr.last_ok = tr.centre - [200.0, 0.0]  # last seen far to the left
+    tr.lost_for = tr.cfg.coast_frames + 5
+    view, ev, _ = _next_frame(tr, 0, 0)
+    ok, key, cand, conf, why = tr.rank(ev, tr.candidates(ev, True, tr.box_at(tr.centre)))[0]
+    tr.accept(view, ev, (ok, key, replace(cand, step=np.array([0.0, -1.5])), conf, why), {}, recentred=False)
+    assert np.array_equal(tr.heading, [0.0, -1.5]) and np.array_equal(tr.vel, [0.0, -1.5])
+    tr2, _ = _started()
+    tr2.last_ok, tr2.lost_for = tr2.centre - [200.0, 0.0], tr2.cfg.coast_frames + 5
+    view, ev, _ = _next_frame(tr2, 0, 0)
+    ok, key, cand, conf, why = tr2.rank(ev, tr2.candidates(ev, True, tr2.box_at(tr2.centre)))[0]
+    tr2.accept(view, ev, (ok, key, replace(cand, step=None), conf, why), {}, recentred=False)
+    assert not tr2.heading.any() and not tr2.vel.any()
+    tr3, _ = _started()  # a short loss: the mean motion since the last verified position, as before
+    tr3.last_ok, tr3.lost_for = tr3.centre - [20.0, 0.0], 4
+    view, ev, _ = _next_frame(tr3, 0, 0)
+    best = tr3.rank(ev, tr3.candidates(ev, True, tr3.box_at(tr3.centre)))[0]
+    tr3.accept(view, ev, best, {}, recentred=False)
+    np.testing.assert_allclose(tr3.vel, (best[2].xy - (tr3.centre - [20.0, 0.0])) / 5)
 
 
 def test_lost_while_standing_the_background_takes_its_longest_lags() -> None:
