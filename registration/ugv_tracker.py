@@ -716,6 +716,9 @@ class UgvTracker:
         self.recent: deque[list[NDArray[np.float32]]] = deque(maxlen=max(cfg.bank_size - 1, 1))
         self.history: deque[tuple[NDArray[np.uint8], NDArray[np.float64]]] = deque(
             maxlen=max(cfg.max_background_lag, max(cfg.background_lags)) + 1)
+        # beside each history frame, the vehicle's verified position in it (seed px; None: not
+        # verified there), which :meth:`foreground` leaves out of the background
+        self.placed: deque[NDArray[np.float64] | None] = deque(maxlen=self.history.maxlen)
         self.trk: AppearanceTracker | None = None
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
@@ -834,12 +837,14 @@ class UgvTracker:
         self.lost_for = 0
         self.levels.clear()
         self.history.clear()
+        self.placed.clear()
         self.others = []
         self.parked = None
         self.searching = ""
         self.frames.clear()
         self.frames.append((_grey(img0), self.H_seed_from_cur.copy()))
         self.remember(img0, M)
+        self.placed[-1] = self.seed_xy(self.pos)
         meta: dict[str, Any] = {"init": True, "seed": "box" if seed.box_wh_px else "point",
                                 "box_wh_px": [round(float(v), 2) for v in wh]}
         if self.physics is not None:
@@ -1179,6 +1184,7 @@ class UgvTracker:
         crop, S = _area_averaged(crop, compose(M, T), self.centre)
         T = compose(T, S)  # frame <- the kept (possibly shrunk) crop
         self.history.append((np.ascontiguousarray(crop), compose(self.H_seed_from_cur, T)))
+        self.placed.append(None)  # :meth:`accept` fills it in once the frame is verified
 
     def lags(self) -> list[int]:
         """The background's frame lags: ``background_lags``, stretched so that the shortest is
@@ -1208,12 +1214,13 @@ class UgvTracker:
         lags = [lag for lag in self.lags() if lag <= len(self.history)]
         if len(lags) < 2:  # too little history for the stretched lags yet
             lags = [lag for lag in cfg.background_lags if lag <= len(self.history)]
-        lagged = [self.history[-lag] for lag in lags]
-        if len(lagged) < 2:
+        if len(lags) < 2:
             return None, None
         stack, seen = [], []
-        for im, Hs in lagged:
+        for lag in lags:
+            im, Hs = self.history[-lag]
             lag_can, v = self.warp(im, compose(self.A, Hs))
+            self.leave_out_vehicle(v, self.placed[-lag] if lag <= len(self.placed) else None)
             stack.append(lag_can)
             seen.append(v)
         # each pixel's median over the lagged frames that saw it (the camera moves: old frames
@@ -1238,6 +1245,25 @@ class UgvTracker:
             fg &= ~self.cast_shadow(cur, bg.astype(np.float32))
         self.fg_valid = vmask
         return cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0, bg_grey
+
+    def leave_out_vehicle(self, seen: NDArray[np.bool_], at: NDArray[np.float64] | None) -> None:
+        """Mark as unseen, in one lagged frame's ``seen`` (C, C) mask, the square round the
+        vehicle's verified position ``at`` there (seed px; None: not verified, nothing to do)
+        that holds its box at any heading: the vehicle is not background. Otherwise, once it
+        moves off, the place it stood in the lagged frames differs from the ground it shows now,
+        and its blob is the vehicle plus that trail, centred behind it (parked look-alike
+        reported sequence, with its own registration: turning as it set off, its blob's centre
+        was 14-17 canvas px behind it for 20 frames, and the vehicle was lost for 30). Only for
+        a vehicle drawn at most ``window_off_motion_px`` on the canvas, whose blob is itself
+        (a larger one is judged on the foreground around it, see ``_Evidence.off_motion``)."""
+        if at is None or self.size > self.cfg.window_off_motion_px:
+            return
+        c = apply_homography(self.A, at[None])[0]
+        r = 0.5 * math.hypot(self.bw, self.bh) + 2.0
+        C = self.C
+        x0, y0 = (int(np.clip(np.floor(v - r), 0, C)) for v in c)
+        x1, y1 = (int(np.clip(np.ceil(v + r) + 1, 0, C)) for v in c)
+        seen[y0:y1, x0:x1] = False
 
     def cast_shadow(self, cur: NDArray[np.float32], bg: NDArray[np.float32]) -> NDArray[np.bool_]:
         """(C, C) where ``cur`` is the background in shadow: every channel darkened by a ratio
@@ -1409,6 +1435,7 @@ class UgvTracker:
                 self.vel = self.heading.copy()
         self.pos = best.xy
         self.last_ok = self.pos.copy()
+        self.placed[-1] = self.seed_xy(self.pos)
         self.parked = None
         meta.update({"winner": best.source, "appearance": round(best.appearance, 3),
                      "foreground": None if best.motion is None else round(best.motion, 3)})

@@ -184,6 +184,31 @@ def test_foreground_is_the_moving_vehicle_against_the_median_background() -> Non
     assert np.abs(bg_grey.astype(int) - ground.grey.astype(int))[ground.valid].max() <= 1
 
 
+def test_the_place_the_vehicle_stood_is_left_out_of_the_background() -> None:
+    """A vehicle verified standing at x0 = 30 in the lagged frames has moved on by 12 px (less
+    than its length): with its verified places kept, its blob is the part of it off its old
+    place, within a fifth of its length of its centre;
+    without them (as for frames it was not verified in), the median background holds it where
+    it stood, and the blob is the vehicle plus that trail, centred behind it."""
+    cfg = UgvTrackerConfig(background_lags=(2, 4, 6))
+
+    def blob_centre(placed: bool) -> NDArray[np.float64]:
+        tr, _ = _started(30, 60, cfg)
+        for _ in range(6):
+            tr.remember(_scene(30, 60), tr.to_canvas("s", _scene(30, 60)).M)
+            if placed:
+                tr.placed[-1] = _centre(30, 60)
+        fg, _ = tr.foreground(tr.to_canvas("f7", _scene(42, 60)))
+        assert fg is not None
+        ys, xs = np.nonzero(fg)
+        return np.asarray(tr.seed_xy(np.array([xs.mean(), ys.mean()])))
+
+    # within the tracker's tolerance (max_off_motion, 0.3 vehicle sizes) with them, not without
+    tol = cfg.max_off_motion * VW
+    assert float(np.linalg.norm(blob_centre(True) - _centre(42, 60))) < 0.6 * tol
+    assert float(np.linalg.norm(blob_centre(False) - _centre(42, 60))) > tol
+
+
 # ------------------------------------------------------------------ evidence, candidates, verdicts
 
 def test_evidence_gate_motion_and_level() -> None:
