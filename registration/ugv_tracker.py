@@ -372,6 +372,23 @@ _SCAN_VEHICLE_PX = 10.0
 per vehicle length (never above full resolution)."""
 
 
+def _changed(diff: NDArray[np.float32], mask: NDArray[np.bool_], cfg: UgvTrackerConfig) -> NDArray[np.bool_] | None:
+    """Where the absolute difference ``diff`` from a background, blurred 3 x 3, stands out of
+    its own noise inside ``mask``: above ``fg_sigma`` robust sigmas (1.4826 median absolute
+    deviations) and ``fg_min_level`` grey levels (None: 100 pixels or fewer to measure it on)."""
+    blurred = np.asarray(cv2.GaussianBlur(diff.astype(np.float32), (3, 3), 0), dtype=np.float32)
+    vals = blurred[mask]
+    if vals.size <= 100:
+        return None
+    noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
+    return np.asarray((blurred > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & mask, dtype=bool)
+
+
+def _opened(fg: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``fg`` opened by 2 x 2 (single-pixel specks of noise removed)."""
+    return np.asarray(cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0)
+
+
 def _on_canvas(box: tuple[int, int, int, int], C: int, margin: int = 0) -> bool:
     """Whether the ``(x, y, w, h)`` box grown by ``margin`` px lies wholly on the (C, C) canvas."""
     x, y, w, h = box
@@ -1088,17 +1105,12 @@ class UgvTracker:
             stack.append(cv2.warpPerspective(small, W, (sw, sh), flags=cv2.INTER_LINEAR).astype(np.float32))
             seen &= cv2.warpPerspective(np.full((sh, sw), 255, np.uint8), W, (sw, sh), flags=cv2.INTER_NEAREST) > 0
         seen = cv2.erode(seen.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        diff = cv2.GaussianBlur(np.abs(cur - np.median(np.stack(stack), axis=0)), (3, 3), 0)
-        vals = diff[seen]
-        if vals.size <= 100:
+        changed = _changed(np.abs(cur - np.median(np.stack(stack), axis=0)), seen, cfg)
+        if changed is None:
             return None
-        noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
-        fg = cv2.morphologyEx(((diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & seen).astype(np.uint8),
-                              cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
-        n, _, stats, cents = cv2.connectedComponentsWithStats(fg, connectivity=8)
+        n, _, stats, cents = cv2.connectedComponentsWithStats(_opened(changed).astype(np.uint8), connectivity=8)
         area = (vehicle_px * f) ** 2 * min(self.bw, self.bh) / max(self.bw, self.bh)
-        seed_bank = [*self.seed_bank, *self.turned_seed()]
-        bank = [*seed_bank, *(t for ts in self.recent for t in ts)]
+        bank, seed_bank = self.banks()
         r = int(np.ceil(1.5 * self.size))
         scored: list[tuple[float, NDArray[np.float64]]] = []
         for j in range(1, n):
@@ -1234,17 +1246,13 @@ class UgvTracker:
             bg[part] = np.nanmedian(np.where(sn[:, part][..., None], st[:, part].astype(np.float32), np.nan), axis=0)
         bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
         cur = view.rgb.astype(np.float32)
-        diff = np.abs(cur - bg).max(axis=2)
-        diff = cv2.GaussianBlur(diff.astype(np.float32), (3, 3), 0)
-        vals = diff[vmask]
-        if vals.size <= 100:
+        fg = _changed(np.abs(cur - bg).max(axis=2), vmask, cfg)
+        if fg is None:
             return None, bg_grey
-        noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
-        fg = (diff > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & vmask
         if cfg.shadow_chroma > 0:
             fg &= ~self.cast_shadow(cur, bg.astype(np.float32))
         self.fg_valid = vmask
-        return cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0, bg_grey
+        return _opened(fg), bg_grey
 
     def leave_out_vehicle(self, seen: NDArray[np.bool_], at: NDArray[np.float64] | None) -> None:
         """Mark as unseen, in one lagged frame's ``seen`` (C, C) mask, the square round the
@@ -1305,6 +1313,12 @@ class UgvTracker:
         key = int(round(d / 5.0)) * 5
         return [t for a in (key - 10, key, key + 10) for t in self.seed_at(a)]
 
+    def banks(self) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float32]]]:
+        """(the template bank, its seed part): the seed's templates and :meth:`turned_seed`, then
+        the recent verified frames' templates."""
+        seed_bank = [*self.seed_bank, *self.turned_seed()]
+        return [*seed_bank, *(t for ts in self.recent for t in ts)], seed_bank
+
     def follow_turn(self, grey: NDArray[np.uint8], xy: NDArray[np.float64],
                     valid: NDArray[np.bool_] | None = None) -> None:
         """Measure the heading change at the verified position ``xy`` (canvas px) of the canvas
@@ -1335,8 +1349,7 @@ class UgvTracker:
         ``gate_sizes`` vehicle sizes, growing ``gate_growth_px`` per lost frame up to
         ``max_gate_sizes``), whether the vehicle is moving, and the recent appearance level."""
         cfg, size = self.cfg, self.size
-        seed_bank = [*self.seed_bank, *self.turned_seed()]
-        bank = [*seed_bank, *(t for ts in self.recent for t in ts)]
+        bank, seed_bank = self.banks()
         n = self.lost_for
         gate = min(cfg.gate_sizes * size + cfg.gate_growth_px * n + cfg.gate_turn * float(np.linalg.norm(self.vel)) * n * n,
                    cfg.max_gate_sizes * size)
