@@ -162,6 +162,12 @@ class UgvTrackerConfig:
     window_off_motion_px: float = 40.0
     """Vehicles drawn larger than this on the canvas are centred on the foreground around them,
     not on their whole blob (see ``_Evidence.off_motion``)."""
+    leave_out_stood: bool = False
+    """Leave the places where the vehicle was verified in the lagged frames out of the
+    background (:meth:`UgvTracker.leave_out_vehicle`). Off by default: on the localiser
+    benchmark it took the reported parked sequence from 95.7 to 100 % inside (pooled 98.8 to
+    99.2 %), but it moved the demo's executed tracks from 0.65 to 1.27 px median error (D1):
+    the blob of a vehicle overlapping its old place is its part off it, a little ahead."""
     moving_canvas_px: float = 0.6
     """Predicted speed (canvas px / frame) above which motion evidence is expected."""
     bank_size: int = 10
@@ -259,6 +265,9 @@ class UgvTrackerConfig:
         if not (self.others_within_sizes >= 0 and self.others_apart_sizes > 0 and self.others_unseen_frames >= 0):
             raise ConfigError("need others_within_sizes >= 0 (0: off), others_apart_sizes > 0 and "
                               "others_unseen_frames >= 0.", key="others_within_sizes")
+        if not isinstance(self.leave_out_stood, bool):
+            raise ConfigError(f"leave_out_stood must be true or false, got {self.leave_out_stood!r}.",
+                              key="leave_out_stood")
         if not (isinstance(self.scan_appearance, (int, float)) and 0 <= self.scan_appearance <= 1):
             raise ConfigError(f"scan_appearance must be in [0, 1] (NCC; 0: no scan), got {self.scan_appearance!r}.",
                               key="scan_appearance")
@@ -1255,16 +1264,16 @@ class UgvTracker:
         return _opened(fg), bg_grey
 
     def leave_out_vehicle(self, seen: NDArray[np.bool_], at: NDArray[np.float64] | None) -> None:
-        """Mark as unseen, in one lagged frame's ``seen`` (C, C) mask, the square round the
-        vehicle's verified position ``at`` there (seed px; None: not verified, nothing to do)
-        that holds its box at any heading: the vehicle is not background. Otherwise, once it
+        """With ``leave_out_stood``, mark as unseen, in one lagged frame's ``seen`` (C, C) mask,
+        the square round the vehicle's verified position ``at`` there (seed px; None: not
+        verified, nothing to do) that holds its box at any heading: the vehicle is not background. Otherwise, once it
         moves off, the place it stood in the lagged frames differs from the ground it shows now,
         and its blob is the vehicle plus that trail, centred behind it (parked look-alike
         reported sequence, with its own registration: turning as it set off, its blob's centre
         was 14-17 canvas px behind it for 20 frames, and the vehicle was lost for 30). Only for
         a vehicle drawn at most ``window_off_motion_px`` on the canvas, whose blob is itself
         (a larger one is judged on the foreground around it, see ``_Evidence.off_motion``)."""
-        if at is None or self.size > self.cfg.window_off_motion_px:
+        if not self.cfg.leave_out_stood or at is None or self.size > self.cfg.window_off_motion_px:
             return
         c = apply_homography(self.A, at[None])[0]
         r = 0.5 * math.hypot(self.bw, self.bh) + 2.0

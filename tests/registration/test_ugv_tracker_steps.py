@@ -190,7 +190,7 @@ def test_the_place_the_vehicle_stood_is_left_out_of_the_background() -> None:
     place, within a fifth of its length of its centre;
     without them (as for frames it was not verified in), the median background holds it where
     it stood, and the blob is the vehicle plus that trail, centred behind it."""
-    cfg = UgvTrackerConfig(background_lags=(2, 4, 6))
+    cfg = UgvTrackerConfig(background_lags=(2, 4, 6), leave_out_stood=True)
 
     def blob_centre(placed: bool) -> NDArray[np.float64]:
         tr, _ = _started(30, 60, cfg)
