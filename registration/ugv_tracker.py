@@ -43,6 +43,7 @@ from scenes.errors import ConfigError, DataFormatError
 
 SOURCE = "track"
 Appearance = Literal["auto", "csrt", "kcf", "mil"]
+LeaveOut = Literal["no", "verdicts", "everywhere"]
 BoxXYWH = tuple[float, float, float, float]
 
 
@@ -162,12 +163,16 @@ class UgvTrackerConfig:
     window_off_motion_px: float = 40.0
     """Vehicles drawn larger than this on the canvas are centred on the foreground around them,
     not on their whole blob (see ``_Evidence.off_motion``)."""
-    leave_out_stood: bool = False
-    """Leave the places where the vehicle was verified in the lagged frames out of the
-    background (:meth:`UgvTracker.leave_out_vehicle`). Off by default: on the localiser
-    benchmark it took the reported parked sequence from 95.7 to 100 % inside (pooled 98.8 to
-    99.2 %), but it moved the demo's executed tracks from 0.65 to 1.27 px median error (D1):
-    the blob of a vehicle overlapping its old place is its part off it, a little ahead."""
+    leave_out_stood: LeaveOut | bool = "verdicts"
+    """Where the places the vehicle was verified at in the lagged frames are left out of the
+    background (:meth:`UgvTracker.leave_out_vehicle`): ``verdicts`` (the default) for the
+    check that a moving vehicle sits on the centre of its blob (``_Evidence.off_motion``)
+    only; ``everywhere`` for the blobs whose centres become candidate positions too; ``no``
+    (or false; true is ``everywhere``) nowhere. A vehicle setting off is otherwise its own blob plus the trail it
+    leaves where it stood, centred behind it, and is rejected as off its blob (the reported
+    parked sequence of the localiser benchmark, own registration: 95.7 % inside with ``no``).
+    ``everywhere`` places a vehicle that overlaps its old place at its part off it, a little
+    ahead: the demo's executed tracks went from 0.65 to 1.27 px median error (D1)."""
     moving_canvas_px: float = 0.6
     """Predicted speed (canvas px / frame) above which motion evidence is expected."""
     bank_size: int = 10
@@ -265,9 +270,11 @@ class UgvTrackerConfig:
         if not (self.others_within_sizes >= 0 and self.others_apart_sizes > 0 and self.others_unseen_frames >= 0):
             raise ConfigError("need others_within_sizes >= 0 (0: off), others_apart_sizes > 0 and "
                               "others_unseen_frames >= 0.", key="others_within_sizes")
-        if not isinstance(self.leave_out_stood, bool):
-            raise ConfigError(f"leave_out_stood must be true or false, got {self.leave_out_stood!r}.",
-                              key="leave_out_stood")
+        if isinstance(self.leave_out_stood, bool):  # YAML's true / false (and its 1.1 "no")
+            object.__setattr__(self, "leave_out_stood", "everywhere" if self.leave_out_stood else "no")
+        if self.leave_out_stood not in ("no", "verdicts", "everywhere"):
+            raise ConfigError(f"leave_out_stood must be no, verdicts or everywhere, got {self.leave_out_stood!r}.",
+                              key="leave_out_stood", fix="verdicts (the default) unless you are measuring it")
         if not (isinstance(self.scan_appearance, (int, float)) and 0 <= self.scan_appearance <= 1):
             raise ConfigError(f"scan_appearance must be in [0, 1] (NCC; 0: no scan), got {self.scan_appearance!r}.",
                               key="scan_appearance")
@@ -393,6 +400,20 @@ def _changed(diff: NDArray[np.float32], mask: NDArray[np.bool_], cfg: UgvTracker
     return np.asarray((blurred > max(cfg.fg_sigma * noise, cfg.fg_min_level)) & mask, dtype=bool)
 
 
+def _median_background(st: NDArray[np.uint8], sn: NDArray[np.bool_],
+                       valid: NDArray[np.bool_]) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Each canvas pixel's median over the lagged frames ``st`` (L, C, C, 3) that saw it (``sn``
+    (L, C, C): the camera moves, and old frames cover less of the canvas), and where it is
+    kept: in ``valid`` and seen by at least two."""
+    cover = sn.sum(axis=0)
+    vmask = valid & (cover >= 2)
+    bg = np.median(st, axis=0).astype(np.float32)
+    part = vmask & (cover < len(st))
+    if part.any():
+        bg[part] = np.nanmedian(np.where(sn[:, part][..., None], st[:, part].astype(np.float32), np.nan), axis=0)
+    return bg, np.asarray(vmask, dtype=bool)
+
+
 def _opened(fg: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """``fg`` opened by 2 x 2 (single-pixel specks of noise removed)."""
     return np.asarray(cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) > 0)
@@ -431,6 +452,10 @@ class _Evidence:
     vel: NDArray[np.float64] | None = None  # the vehicle's heading velocity (canvas px / frame)
     bg_valid: NDArray[np.bool_] | None = None  # (C, C) where the background saw the ground
     last_ok: NDArray[np.float64] | None = None  # (2,) canvas px of the last verified position
+    # (C, C) the foreground, and where its background saw the ground, with the vehicle's
+    # verified places left out, for :meth:`off_motion` (None: the same as ``fg``)
+    fg_out: NDArray[np.bool_] | None = None
+    out_valid: NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         fg = np.zeros((1, 1), bool) if self.fg is None else self.fg
@@ -439,6 +464,12 @@ class _Evidence:
         self.lab: NDArray[np.int32] = np.asarray(lab, dtype=np.int32)
         self.stats: NDArray[np.int32] = np.asarray(stats, dtype=np.int32)
         self.cents: NDArray[np.float64] = np.asarray(cents, dtype=np.float64)
+        # the blobs of ``fg_out`` (those of ``fg`` where there is none), for :meth:`off_motion`
+        self.judged: tuple[NDArray[np.int32], NDArray[np.int32], NDArray[np.float64]] = (self.lab, self.stats, self.cents)
+        if self.fg_out is not None:
+            _, lab, stats, cents = cv2.connectedComponentsWithStats(self.fg_out.astype(np.uint8), connectivity=8)
+            self.judged = (np.asarray(lab, dtype=np.int32), np.asarray(stats, dtype=np.int32),
+                           np.asarray(cents, dtype=np.float64))
 
     @property
     def size(self) -> float:
@@ -462,34 +493,40 @@ class _Evidence:
         sub = self.fg[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
         return float(sub.mean()) if sub.size else 0.0
 
-    def seen(self, xy: NDArray[np.float64]) -> bool:
-        """Whether the background saw (nearly) all of the box at ``xy``: the camera moves, and
-        where no earlier frame looked there is no foreground to tell."""
+    def seen(self, xy: NDArray[np.float64], seen: NDArray[np.bool_] | None = None) -> bool:
+        """Whether the background saw (nearly) all of the box at ``xy`` (by ``seen``, default
+        ``bg_valid``): the camera moves, and where no earlier frame looked there is no
+        foreground to tell."""
         x, y, w, h = _box_at(xy, self.bw, self.bh)
-        seen = self.valid if self.bg_valid is None else self.bg_valid
+        if seen is None:
+            seen = self.valid if self.bg_valid is None else self.bg_valid
         sub = seen[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
         return bool(sub.size == w * h and sub.mean() >= 0.9)
 
-    def off_motion(self, xy: NDArray[np.float64]) -> float | None:
+    def off_motion(self, xy: NDArray[np.float64], plain: bool = False) -> float | None:
         """Distance (canvas px) from ``xy`` to the centre of the moving vehicle: of the
         vehicle-sized foreground blob that covers most of its box, or -- for a vehicle drawn
         larger than ``window_off_motion_px`` on the canvas -- of the foreground in its box
         grown by a quarter on every side (None: no such blob, too little foreground, or so much
         that it is merged with something else). A large vehicle moves less than its size
         between the background's frames, so its blob also holds the trail it leaves there; a
-        small one's blob is itself, and its centre is the sharper test."""
-        if self.fg is None or not self.seen(xy):
+        small one's blob is itself, and its centre is the sharper test. Where there is a
+        ``fg_out``, the nearer of its blob's centre and ``fg``'s: a vehicle setting off is
+        its blob plus its trail in ``fg`` and only itself in ``fg_out``, while one overlapping
+        its old place is only its part off it in ``fg_out``, centred ahead. ``plain``: by
+        ``fg`` alone."""
+        if self.fg is None:
             return None
         x, y, w, h = _box_at(xy, self.bw, self.bh)
         if self.size <= self.cfg.window_off_motion_px:
-            sub = self.lab[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
-            ids, counts = np.unique(sub[sub > 0], return_counts=True)
-            if not ids.size or counts.max() < 0.15 * w * h:
-                return None
-            b = int(ids[np.argmax(counts)])
-            if not 0.25 * w * h <= self.stats[b, cv2.CC_STAT_AREA] <= 2.5 * w * h:
-                return None  # merged with something else, or a fragment: no verdict
-            return float(np.linalg.norm(self.cents[b] - xy))
+            offs = [self.blob_off(xy, *self.judged)] if (
+                self.fg_out is not None and not plain and self.seen(xy, self.out_valid)) else []
+            if self.seen(xy):
+                offs.append(self.blob_off(xy, self.lab, self.stats, self.cents))
+            known = [o for o in offs if o is not None]
+            return min(known) if known else None
+        if not self.seen(xy):
+            return None
         mx, my = w // 4, h // 4
         xa, ya = max(x - mx, 0), max(y - my, 0)
         win = self.fg[ya:max(y + h + my, 0), xa:max(x + w + mx, 0)]
@@ -498,6 +535,21 @@ class _Evidence:
             return None
         ys, xs = np.nonzero(win)
         return float(np.linalg.norm(np.array([xa + xs.mean(), ya + ys.mean()]) - xy))
+
+    def blob_off(self, xy: NDArray[np.float64], lab: NDArray[np.int32], stats: NDArray[np.int32],
+                 cents: NDArray[np.float64]) -> float | None:
+        """Distance (canvas px) from ``xy`` to the centre of the vehicle-sized blob (of the
+        labelling ``lab`` with its ``stats`` and ``cents``) that covers most of its box (None: no
+        such blob, or one merged with something else, or a fragment)."""
+        x, y, w, h = _box_at(xy, self.bw, self.bh)
+        sub = lab[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)]
+        ids, counts = np.unique(sub[sub > 0], return_counts=True)
+        if not ids.size or counts.max() < 0.15 * w * h:
+            return None
+        b = int(ids[np.argmax(counts)])
+        if not 0.25 * w * h <= stats[b, cv2.CC_STAT_AREA] <= 2.5 * w * h:
+            return None  # merged with something else, or a fragment: no verdict
+        return float(np.linalg.norm(cents[b] - xy))
 
     def candidate(self, xy: NDArray[np.float64], source: str, search: int = 2) -> _Candidate | None:
         """The best bank match within ``search`` px of ``xy`` (None: no box there on the canvas
@@ -747,6 +799,10 @@ class UgvTracker:
         self.placed: deque[NDArray[np.float64] | None] = deque(maxlen=self.history.maxlen)
         self.trk: AppearanceTracker | None = None
         self.fg_valid = np.zeros((self.C, self.C), bool)  # where the last background saw the ground
+        # the foreground, and where its background saw the ground, with the vehicle's verified
+        # places left out (``leave_out_stood: verdicts``; None: the same as the foreground)
+        self.fg_out: NDArray[np.bool_] | None = None
+        self.out_valid: NDArray[np.bool_] | None = None
         self.others: list[_Other] = []  # other look-alike vehicles near the UGV (identity)
         self.parked: NDArray[np.float64] | None = None  # seed px where a long coast stopped
         # where this frame of a long loss searches: under the frame's "centre", where the coast
@@ -1230,57 +1286,75 @@ class UgvTracker:
         saw each pixel); the
         foreground is where ``view`` differs from it by more than ``fg_sigma`` robust noise
         sigmas and ``fg_min_level`` grey levels. Returns ((C, C) bool foreground, (C, C)
-        grey background), None for either while there is too little history."""
+        grey background), None for either while there is too little history. With
+        ``leave_out_stood: verdicts`` it also keeps, in ``fg_out`` / ``out_valid``, the
+        foreground of a background that leaves out where the vehicle stood
+        (:meth:`leave_out_vehicle`); ``everywhere`` returns that one."""
         cfg = self.cfg
+        self.fg_out, self.out_valid = None, None
         lags = [lag for lag in self.lags() if lag <= len(self.history)]
         if len(lags) < 2:  # too little history for the stretched lags yet
             lags = [lag for lag in cfg.background_lags if lag <= len(self.history)]
         if len(lags) < 2:
             return None, None
-        stack, seen = [], []
+        stack, seen, stood = [], [], []
         for lag in lags:
             im, Hs = self.history[-lag]
             lag_can, v = self.warp(im, compose(self.A, Hs))
-            self.leave_out_vehicle(v, self.placed[-lag] if lag <= len(self.placed) else None)
             stack.append(lag_can)
             seen.append(v)
-        # each pixel's median over the lagged frames that saw it (the camera moves: old frames
-        # cover less of the canvas), kept where at least two did
+            stood.append(self.leave_out_vehicle(self.placed[-lag] if lag <= len(self.placed) else None))
         st, sn = np.stack(stack), np.stack(seen)
-        cover = sn.sum(axis=0)
-        vmask = view.valid & (cover >= 2)
-        bg = np.median(st, axis=0).astype(np.float32)
-        part = vmask & (cover < len(stack))
-        if part.any():
-            bg[part] = np.nanmedian(np.where(sn[:, part][..., None], st[:, part].astype(np.float32), np.nan), axis=0)
-        bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
+        bg, vmask = _median_background(st, sn, view.valid)
         cur = view.rgb.astype(np.float32)
-        fg = _changed(np.abs(cur - bg).max(axis=2), vmask, cfg)
+        fg = self.changed_from(cur, bg, vmask)
+        if any(r is not None for r in stood):
+            sn_out = sn.copy()
+            for k, r in enumerate(stood):
+                if r is not None:
+                    sn_out[k, r[1]:r[3], r[0]:r[2]] = False
+            bg_out, vmask_out = _median_background(st, sn_out, view.valid)
+            fg_out = self.changed_from(cur, bg_out, vmask_out)
+            if cfg.leave_out_stood == "everywhere":
+                bg, vmask, fg = bg_out, vmask_out, fg_out
+            else:
+                self.fg_out, self.out_valid = fg_out, vmask_out
+        bg_grey = _grey(np.clip(bg, 0, 255).astype(np.uint8))
         if fg is None:
             return None, bg_grey
-        if cfg.shadow_chroma > 0:
-            fg &= ~self.cast_shadow(cur, bg.astype(np.float32))
         self.fg_valid = vmask
-        return _opened(fg), bg_grey
+        return fg, bg_grey
 
-    def leave_out_vehicle(self, seen: NDArray[np.bool_], at: NDArray[np.float64] | None) -> None:
-        """With ``leave_out_stood``, mark as unseen, in one lagged frame's ``seen`` (C, C) mask,
-        the square round the vehicle's verified position ``at`` there (seed px; None: not
-        verified, nothing to do) that holds its box at any heading: the vehicle is not background. Otherwise, once it
+    def changed_from(self, cur: NDArray[np.float32], bg: NDArray[np.float32],
+                     vmask: NDArray[np.bool_]) -> NDArray[np.bool_] | None:
+        """The foreground of the canvas ``cur`` against the background ``bg`` inside ``vmask``:
+        :func:`_changed`, less :meth:`cast_shadow`, opened (None: too little to measure on)."""
+        fg = _changed(np.abs(cur - bg).max(axis=2), vmask, self.cfg)
+        if fg is None:
+            return None
+        if self.cfg.shadow_chroma > 0:
+            fg &= ~self.cast_shadow(cur, bg)
+        return _opened(fg)
+
+    def leave_out_vehicle(self, at: NDArray[np.float64] | None) -> tuple[int, int, int, int] | None:
+        """The canvas square ``(x0, y0, x1, y1)`` round the vehicle's verified position ``at``
+        in one lagged frame (seed px; None: not verified) that holds its box at any heading,
+        which ``leave_out_stood`` marks unseen there: the vehicle is not background (None: off,
+        not verified, or too large). Otherwise, once it
         moves off, the place it stood in the lagged frames differs from the ground it shows now,
         and its blob is the vehicle plus that trail, centred behind it (parked look-alike
         reported sequence, with its own registration: turning as it set off, its blob's centre
         was 14-17 canvas px behind it for 20 frames, and the vehicle was lost for 30). Only for
         a vehicle drawn at most ``window_off_motion_px`` on the canvas, whose blob is itself
         (a larger one is judged on the foreground around it, see ``_Evidence.off_motion``)."""
-        if not self.cfg.leave_out_stood or at is None or self.size > self.cfg.window_off_motion_px:
-            return
+        if self.cfg.leave_out_stood == "no" or at is None or self.size > self.cfg.window_off_motion_px:
+            return None
         c = apply_homography(self.A, at[None])[0]
         r = 0.5 * math.hypot(self.bw, self.bh) + 2.0
         C = self.C
         x0, y0 = (int(np.clip(np.floor(v - r), 0, C)) for v in c)
         x1, y1 = (int(np.clip(np.ceil(v + r) + 1, 0, C)) for v in c)
-        seen[y0:y1, x0:x1] = False
+        return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
 
     def cast_shadow(self, cur: NDArray[np.float32], bg: NDArray[np.float32]) -> NDArray[np.bool_]:
         """(C, C) where ``cur`` is the background in shadow: every channel darkened by a ratio
@@ -1371,7 +1445,8 @@ class UgvTracker:
         return _Evidence(cfg, view.grey, view.valid, fg, bg_grey, bank, seed_bank, pred, gate, self.bw, self.bh,
                          moving=moving, lost_for=self.lost_for, level=level, prev_grey=prev_grey,
                          vel=self.heading.copy(), bg_valid=None if fg is None else self.fg_valid,
-                         last_ok=self.last_ok.copy())
+                         last_ok=self.last_ok.copy(), fg_out=None if fg is None else self.fg_out,
+                         out_valid=None if fg is None else self.out_valid)
 
     def candidates(self, ev: _Evidence, trk_ok: bool, trk_box: Any) -> list[_Candidate | None]:
         """Candidate positions: the appearance tracker's box (when it reports one, ``(x, y,
@@ -1489,8 +1564,8 @@ class UgvTracker:
         return bool(best.appearance >= max(cfg.bank_update, ev.level - cfg.appearance_drop / 2) and (
             best.seed_appearance >= cfg.min_appearance) and (
             best.motion is None or not ev.moving or (
-                best.motion >= cfg.min_motion and best.off_motion is not None
-                and best.off_motion <= 0.5 * cfg.max_off_motion * self.size)))
+                best.motion >= cfg.min_motion and (off := ev.off_motion(best.xy, plain=True)) is not None
+                and off <= 0.5 * cfg.max_off_motion * self.size)))
 
     def coast(self, pred: NDArray[np.float64]) -> None:
         """One more lost frame: the position coasts on the prediction, the velocity turning at

@@ -15,10 +15,11 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
+import yaml
 from numpy.typing import NDArray
 
 from registration.geometry import compose, invert
-from registration.ugv_tracker import UgvSeed, UgvTracker, UgvTrackerConfig, track_ugv
+from registration.ugv_tracker import UgvSeed, UgvTracker, UgvTrackerConfig, _Evidence, track_ugv
 from scenes.coords import apply_homography
 from scenes.errors import ConfigError, DataFormatError
 from tests._paths import REALDATA
@@ -184,29 +185,86 @@ def test_foreground_is_the_moving_vehicle_against_the_median_background() -> Non
     assert np.abs(bg_grey.astype(int) - ground.grey.astype(int))[ground.valid].max() <= 1
 
 
+def _set_off(mode: str, placed: bool) -> tuple[UgvTracker, NDArray[np.bool_], Any]:
+    """A vehicle verified standing at x0 = 30 in the lagged frames (``placed``; else, as for
+    frames it was not verified in, not) that has moved on by 12 px, less than its length:
+    the tracker, the foreground it finds and the frame's evidence."""
+    cfg = UgvTrackerConfig(background_lags=(2, 4, 6), leave_out_stood=mode)
+    tr, _ = _started(30, 60, cfg)
+    for _ in range(6):
+        tr.remember(_scene(30, 60), tr.to_canvas("s", _scene(30, 60)).M)
+        if placed:
+            tr.placed[-1] = _centre(30, 60)
+    view = tr.to_canvas("f7", _scene(42, 60))
+    fg, bg = tr.foreground(view)
+    assert fg is not None
+    return tr, fg, tr.evidence(view, tr.centre, fg, bg)
+
+
+def _blob_centre(tr: UgvTracker, fg: NDArray[np.bool_]) -> NDArray[np.float64]:
+    ys, xs = np.nonzero(fg)
+    return np.asarray(tr.seed_xy(np.array([xs.mean(), ys.mean()])))
+
+
 def test_the_place_the_vehicle_stood_is_left_out_of_the_background() -> None:
-    """A vehicle verified standing at x0 = 30 in the lagged frames has moved on by 12 px (less
-    than its length): with its verified places kept, its blob is the part of it off its old
-    place, within a fifth of its length of its centre;
-    without them (as for frames it was not verified in), the median background holds it where
-    it stood, and the blob is the vehicle plus that trail, centred behind it."""
-    cfg = UgvTrackerConfig(background_lags=(2, 4, 6), leave_out_stood=True)
+    """``everywhere``: with its verified places left out, the blob of a vehicle that moved on
+    is the part of it off its old place, within a fifth of its length of its centre; without
+    them the median background holds it where it stood, and the blob is the vehicle plus
+    that trail, centred behind it."""
+    tol = UgvTrackerConfig().max_off_motion * VW  # the tracker's tolerance, 0.3 vehicle sizes
+    tr, fg, _ = _set_off("everywhere", placed=True)
+    assert float(np.linalg.norm(_blob_centre(tr, fg) - _centre(42, 60))) < 0.6 * tol
+    tr, fg, _ = _set_off("everywhere", placed=False)
+    assert float(np.linalg.norm(_blob_centre(tr, fg) - _centre(42, 60))) > tol
 
-    def blob_centre(placed: bool) -> NDArray[np.float64]:
-        tr, _ = _started(30, 60, cfg)
-        for _ in range(6):
-            tr.remember(_scene(30, 60), tr.to_canvas("s", _scene(30, 60)).M)
-            if placed:
-                tr.placed[-1] = _centre(30, 60)
-        fg, _ = tr.foreground(tr.to_canvas("f7", _scene(42, 60)))
-        assert fg is not None
-        ys, xs = np.nonzero(fg)
-        return np.asarray(tr.seed_xy(np.array([xs.mean(), ys.mean()])))
 
-    # within the tracker's tolerance (max_off_motion, 0.3 vehicle sizes) with them, not without
-    tol = cfg.max_off_motion * VW
-    assert float(np.linalg.norm(blob_centre(True) - _centre(42, 60))) < 0.6 * tol
-    assert float(np.linalg.norm(blob_centre(False) - _centre(42, 60))) > tol
+def test_by_default_the_stood_place_is_left_out_of_the_verdict_only() -> None:
+    """``verdicts`` (the default): the foreground whose blobs become candidate positions is the
+    plain one (the vehicle plus its trail, as with ``no``); the one that leaves the stood
+    place out (as ``everywhere`` returns) is kept beside it, in ``fg_out``, for the verdict."""
+    assert UgvTrackerConfig().leave_out_stood == "verdicts"
+    tr_v, fg_v, ev = _set_off("verdicts", placed=True)
+    tr_n, fg_n, _ = _set_off("no", placed=True)
+    _, fg_e, _ = _set_off("everywhere", placed=True)
+    assert np.array_equal(fg_v, fg_n) and tr_n.fg_out is None
+    assert tr_v.fg_out is not None and np.array_equal(tr_v.fg_out, fg_e) and ev.fg_out is tr_v.fg_out
+    assert not np.array_equal(fg_v, fg_e)
+
+
+def test_the_verdict_takes_the_nearer_blob_centre() -> None:
+    """The check that a moving vehicle sits on its blob's centre (``off_motion``) takes the
+    nearer of the plain blob's and the stood-place-free blob's: a vehicle setting off is its
+    blob plus its trail in the one, itself in the other. ``plain=True`` (the template bank's
+    check) and an evidence without ``fg_out`` judge by the plain one alone."""
+    cfg = UgvTrackerConfig()
+    C = 64
+    grey = np.zeros((C, C), np.uint8)
+    valid = np.ones((C, C), bool)
+    at = np.array([30.0 + (VW - 1) / 2, 20.0 + (VH - 1) / 2])  # the box at x 30-41, y 20-27
+    plain = np.zeros((C, C), bool)
+    plain[20:28, 22:42] = True  # the vehicle and an 8 px trail behind it: centre 4 px back
+    out = np.zeros((C, C), bool)
+    out[20:28, 30:42] = True  # the vehicle alone
+
+    def evidence(fg_out: NDArray[np.bool_] | None) -> Any:
+        return _Evidence(cfg, grey, valid, plain, grey, [], [], at, 50.0, VW, VH, moving=True, lost_for=0,
+                         level=0.9, bg_valid=valid, fg_out=fg_out, out_valid=None if fg_out is None else valid)
+
+    ev = evidence(out)
+    assert ev.off_motion(at) == pytest.approx(0.0, abs=1e-6)
+    assert ev.off_motion(at, plain=True) == pytest.approx(4.0, abs=1e-6)
+    assert 4.0 > cfg.max_off_motion * max(VW, VH)  # the plain verdict would reject it
+    assert evidence(None).off_motion(at) == pytest.approx(4.0, abs=1e-6)
+    ahead = np.zeros((C, C), bool)
+    ahead[20:28, 36:48] = True  # a stood-place-free blob further off than the plain one: the plain one
+    assert evidence(ahead).off_motion(at) == pytest.approx(4.0, abs=1e-6)
+
+
+@pytest.mark.parametrize(("given", "kept"), [(True, "everywhere"), (False, "no"), ("verdicts", "verdicts")])
+def test_leave_out_stood_takes_yaml_booleans(given: Any, kept: str) -> None:
+    assert UgvTrackerConfig(leave_out_stood=given).leave_out_stood == kept
+    with pytest.raises(ConfigError, match="leave_out_stood must be no, verdicts or everywhere"):
+        UgvTrackerConfig(leave_out_stood="sometimes")
 
 
 # ------------------------------------------------------------------ evidence, candidates, verdicts
@@ -825,3 +883,13 @@ def test_update_over_a_real_photo_chains_the_registration() -> None:
             assert bx0 - 1 <= xy[0] <= bx1 + 1 and by0 - 1 <= xy[1] <= by1 + 1, f"frame {i}: ok off the vehicle"
     wrapped = track_ugv(ids, seq.load, seq.true_H, seed)
     assert [(o.status, o.reason) for o in obs.values()] == [(wrapped[f].status, wrapped[f].reason) for f in ids]
+
+
+def test_leave_out_stood_from_yaml() -> None:
+    """YAML 1.1 reads ``no`` as false: the run config still gets ``no``."""
+    from scenes.config import from_dict
+
+    assert from_dict(UgvTrackerConfig, yaml.safe_load("leave_out_stood: no")).leave_out_stood == "no"
+    assert from_dict(UgvTrackerConfig, {"leave_out_stood": "everywhere"}).leave_out_stood == "everywhere"
+    with pytest.raises(ConfigError, match="leave_out_stood"):
+        from_dict(UgvTrackerConfig, {"leave_out_stood": "sometimes"})
