@@ -168,8 +168,8 @@ class UgvTrackerConfig:
     background (:meth:`UgvTracker.leave_out_vehicle`): ``verdicts`` (the default) for the
     check that a moving vehicle sits on the centre of its blob (``_Evidence.off_motion``)
     only; ``everywhere`` for the blobs whose centres become candidate positions too; ``no``
-    (or false; true is ``everywhere``) nowhere. A vehicle setting off is otherwise its own blob plus the trail it
-    leaves where it stood, centred behind it, and is rejected as off its blob (the reported
+    (or false; true is ``everywhere``) nowhere. A vehicle setting off is otherwise its own
+    blob plus the trail it leaves where it stood, centred behind it, and is rejected as off its blob (the reported
     parked sequence of the localiser benchmark, own registration: 95.7 % inside with ``no``).
     ``everywhere`` places a vehicle that overlaps its old place at its part off it, a little
     ahead: the demo's executed tracks went from 0.65 to 1.27 px median error (D1)."""
@@ -1308,12 +1308,19 @@ class UgvTracker:
         bg, vmask = _median_background(st, sn, view.valid)
         cur = view.rgb.astype(np.float32)
         fg = self.changed_from(cur, bg, vmask)
-        if any(r is not None for r in stood):
-            sn_out = sn.copy()
+        squares = [r for r in stood if r is not None]
+        if squares:
+            # only inside the squares' bounding box does the left-out background differ (each
+            # pixel's median is its own): the rest is the plain one's
+            x0, y0 = min(r[0] for r in squares), min(r[1] for r in squares)
+            x1, y1 = max(r[2] for r in squares), max(r[3] for r in squares)
+            sn_out = sn[:, y0:y1, x0:x1].copy()
             for k, r in enumerate(stood):
                 if r is not None:
-                    sn_out[k, r[1]:r[3], r[0]:r[2]] = False
-            bg_out, vmask_out = _median_background(st, sn_out, view.valid)
+                    sn_out[k, r[1] - y0:r[3] - y0, r[0] - x0:r[2] - x0] = False
+            bg_out, vmask_out = bg.copy(), vmask.copy()
+            bg_out[y0:y1, x0:x1], vmask_out[y0:y1, x0:x1] = _median_background(
+                st[:, y0:y1, x0:x1], sn_out, view.valid[y0:y1, x0:x1])
             fg_out = self.changed_from(cur, bg_out, vmask_out)
             if cfg.leave_out_stood == "everywhere":
                 bg, vmask, fg = bg_out, vmask_out, fg_out
